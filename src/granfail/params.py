@@ -1,0 +1,224 @@
+"""Scene parameters: the contact law, the walls, and the time step.
+
+Units follow Sec. II B of the reference paper: density, initial box length and
+pressure are one, so forces are in units of p L, energies of p L^2, masses of
+rho L^2 and times of L sqrt(rho/p).
+
+Every parameter is validated on construction; a bad value raises
+:class:`ParameterError` naming the parameter, before anything is written.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+
+__all__ = [
+    "ParameterError",
+    "ContactLaw",
+    "WallSpec",
+    "SceneParams",
+    "stable_time_step",
+    "from_mapping",
+]
+
+
+class ParameterError(ValueError):
+    """A parameter of a scene, protocol or analysis is out of its range."""
+
+
+def _check(cond: bool, name: str, value, why: str) -> None:
+    if not cond:
+        raise ParameterError(f"{name}={value!r}: {why}")
+
+
+@dataclass(frozen=True)
+class ContactLaw:
+    """Linear spring-dashpot contacts with Coulomb friction (Eqs. 1-5).
+
+    ``kn``/``kt`` are the normal and tangential spring stiffnesses, ``gamma_n``
+    and ``gamma_t`` the dashpot coefficients, ``mu`` the Coulomb coefficient.
+    Walls are frictionless whatever ``mu`` is (Sec. II C).
+    """
+
+    kn: float = 1600.0
+    kt: float = 1600.0
+    gamma_n: float = 6.0
+    gamma_t: float = 6.0
+    mu: float = 0.25
+
+    def __post_init__(self):
+        for name in ("kn", "kt"):
+            v = getattr(self, name)
+            _check(_finite(v) and v > 0, name, v, "a spring stiffness must be a finite positive number")
+        for name in ("gamma_n", "gamma_t"):
+            v = getattr(self, name)
+            _check(_finite(v) and v >= 0, name, v, "a damping coefficient must be finite and >= 0")
+        _check(_finite(self.mu) and self.mu >= 0, "mu", self.mu, "the friction coefficient must be finite and >= 0")
+
+
+@dataclass(frozen=True)
+class WallSpec:
+    """The four light frictionless walls of the biaxial box (Fig. 1).
+
+    ``mass_per_length`` times the box side gives each wall's mass; with the
+    default 0.01 the N = 16 box (L = 1) has the paper's wall mass 0.01.
+    Keeping the mass per length fixed as N grows keeps the wall's vibration
+    frequency (it touches ~L/d grains) and hence the stable time step
+    independent of N.
+    """
+
+    mass_per_length: float = 0.01
+
+    def __post_init__(self):
+        v = self.mass_per_length
+        _check(_finite(v) and v > 0, "wall_mass_per_length", v, "must be a finite positive number")
+
+
+@dataclass(frozen=True)
+class SceneParams:
+    """Everything that defines a packing before any protocol runs.
+
+    Size convention for N != 16 (Sec. II D fixes only N = 16): grain sizes and
+    the confining pressure stay as in the paper, so the box side is
+    ``L = sqrt(N / 16)`` and the wall force is ``f0 = 0.8 L``; the loading
+    rate is scaled the same way, ``eps = 1.28e-3 L``, so that the stress rate
+    is the paper's for every N.
+    """
+
+    n: int = 16
+    seed: int = 0
+    r_min: float = 0.07
+    r_max: float = 0.1
+    v_init: float = 0.5
+    density: float = 1.0
+    contact: ContactLaw = field(default_factory=ContactLaw)
+    walls: WallSpec = field(default_factory=WallSpec)
+    dt: float | None = None
+    dt_safety: float = 50.0
+    skin: float | None = None
+
+    def __post_init__(self):
+        _check(isinstance(self.n, int) and not isinstance(self.n, bool) and self.n >= 2, "n", self.n,
+               "a packing needs at least 2 grains (an integer)")
+        _check(isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0, "seed",
+               self.seed, "the seed must be a non-negative integer")
+        _check(_finite(self.r_min) and self.r_min > 0, "r_min", self.r_min, "radii must be positive")
+        _check(_finite(self.r_max) and self.r_max >= self.r_min, "r_max", self.r_max, "must be >= r_min")
+        _check(_finite(self.v_init) and self.v_init >= 0, "v_init", self.v_init, "must be finite and >= 0")
+        _check(_finite(self.density) and self.density > 0, "density", self.density, "must be positive")
+        _check(_finite(self.dt_safety) and self.dt_safety >= 1, "dt_safety", self.dt_safety,
+               "the number of steps per contact time must be >= 1")
+        if self.skin is not None:
+            _check(_finite(self.skin) and self.skin > 0, "skin", self.skin, "the neighbour-list skin must be positive")
+        limit = stable_time_step(self)
+        if self.dt is not None:
+            _check(_finite(self.dt) and self.dt > 0, "dt", self.dt, "the time step must be positive")
+            _check(self.dt <= limit, "dt", self.dt,
+                   f"above the stability limit {limit:.4g} of the explicit integrator for this contact law, "
+                   "grain sizes and wall mass")
+
+    # Derived quantities: cheap, and never stored twice.
+    @property
+    def box_length(self) -> float:
+        return math.sqrt(self.n / 16.0)
+
+    @property
+    def f0(self) -> float:
+        return 0.8 * self.box_length
+
+    @property
+    def wall_mass(self) -> float:
+        return self.walls.mass_per_length * self.box_length
+
+    @property
+    def time_step(self) -> float:
+        """The step used: ``dt`` if given, else ``contact_time / dt_safety``
+        capped at half the stability limit."""
+        if self.dt is not None:
+            return self.dt
+        return min(contact_time(self) / self.dt_safety, 0.5 * stable_time_step(self))
+
+    @property
+    def neighbour_skin(self) -> float:
+        return self.skin if self.skin is not None else 0.3 * self.r_min
+
+    def replace(self, **changes) -> "SceneParams":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _finite(v) -> bool:
+    try:
+        return math.isfinite(float(v))
+    except (TypeError, ValueError):
+        return False
+
+
+def _oscillator_limit(k: float, gamma: float, m: float) -> float:
+    """Largest stable step of velocity Verlet for m x'' = -k x - gamma x'.
+
+    For the kick-drift-kick scheme with the dashpot evaluated at the half-step
+    velocity the amplification matrix stays bounded for
+    omega dt <= 2 (sqrt(1 + zeta^2) - zeta), zeta = gamma / (2 sqrt(k m)).
+    """
+    omega = math.sqrt(k / m)
+    zeta = gamma / (2.0 * math.sqrt(k * m))
+    return 2.0 / omega * (math.sqrt(1.0 + zeta * zeta) - zeta)
+
+
+def contact_time(p: SceneParams) -> float:
+    """Duration of a head-on damped collision of the two lightest grains."""
+    m = p.density * math.pi * p.r_min ** 2
+    m_eff = 0.5 * m
+    w0sq = p.contact.kn / m_eff
+    b = p.contact.gamma_n / (2.0 * m_eff)
+    wd2 = w0sq - b * b
+    if wd2 <= 0:  # over-damped: the contact ends on the damping time scale
+        return 1.0 / b
+    return math.pi / math.sqrt(wd2)
+
+
+def stable_time_step(p: SceneParams) -> float:
+    """Stability limit of the explicit step for the stiffest oscillators present.
+
+    Checked: the normal and the tangential (rolling-coupled) mode of two of the
+    lightest grains, a light grain against a wall, and a wall pressed by a full
+    row of light grains (about L / 2 r_min of them) held fixed.
+    """
+    c = p.contact
+    m = p.density * math.pi * p.r_min ** 2
+    mw = p.walls.mass_per_length * p.box_length
+    # tangential mode of a disk pair: the contact point moves with v + r omega,
+    # I = m r^2 / 2 makes the effective mass a third of the translational one.
+    limits = [
+        _oscillator_limit(c.kn, c.gamma_n, 0.5 * m),
+        _oscillator_limit(c.kt, c.gamma_t, m / 6.0),
+        _oscillator_limit(c.kn, c.gamma_n, m * mw / (m + mw)),
+    ]
+    n_row = max(1.0, p.box_length / (2.0 * p.r_min))
+    limits.append(_oscillator_limit(n_row * c.kn, n_row * c.gamma_n, mw))
+    return min(limits)
+
+
+def from_mapping(cfg: dict) -> SceneParams:
+    """Build :class:`SceneParams` from a flat or nested mapping (a TOML/JSON
+    table). Unknown keys raise :class:`ParameterError` naming them."""
+    cfg = dict(cfg)
+    contact_keys = {f.name for f in fields(ContactLaw)}
+    scene_keys = {f.name for f in fields(SceneParams)} - {"contact", "walls"}
+    contact = dict(cfg.pop("contact", {}) or {})
+    walls = dict(cfg.pop("walls", {}) or {})
+    if "wall_mass_per_length" in cfg:
+        walls["mass_per_length"] = cfg.pop("wall_mass_per_length")
+    for k in list(cfg):
+        if k in contact_keys:
+            contact[k] = cfg.pop(k)
+    unknown = sorted(set(cfg) - scene_keys)
+    unknown += sorted(f"contact.{k}" for k in set(contact) - contact_keys)
+    unknown += sorted(f"walls.{k}" for k in set(walls) - {"mass_per_length"})
+    if unknown:
+        raise ParameterError(f"unknown configuration key(s): {', '.join(unknown)}")
+    return SceneParams(contact=ContactLaw(**contact), walls=WallSpec(**walls), **cfg)

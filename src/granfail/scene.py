@@ -1,0 +1,140 @@
+"""The state of a biaxial packing as plain arrays, and the initial scene.
+
+Conventions used everywhere in granfail (and by the stiffness matrix):
+
+* grain ``i`` has centre ``pos[i]``, velocity ``vel[i]``, angle ``theta[i]``
+  and angular velocity ``omega[i]`` (counter-clockwise positive);
+* the four walls are numbered ``LEFT=0, RIGHT=1, BOTTOM=2, TOP=3``; each has
+  one coordinate, its position along its normal axis (x for LEFT/RIGHT, y for
+  BOTTOM/TOP), ``wall_pos[w]``, and a velocity ``wall_vel[w]``;
+* a grain-grain contact is stored once, as the pair ``i < j``; its tangential
+  spring length is ``xi`` (Eq. 3, ``F_t = -k_t xi`` for a sticking contact)
+  measured along ``t = e_z x n`` with ``n = (x_i - x_j)/|x_i - x_j|``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import SceneParams
+
+__all__ = ["LEFT", "RIGHT", "BOTTOM", "TOP", "WALL_NAMES", "State", "initial_state", "grain_masses"]
+
+LEFT, RIGHT, BOTTOM, TOP = 0, 1, 2, 3
+WALL_NAMES = ("left", "right", "bottom", "top")
+
+
+@dataclass
+class State:
+    """Complete dynamical state; a snapshot of it restarts a run bit for bit.
+
+    ``contact_i, contact_j, contact_xi, contact_status`` list the grain pairs
+    that carry a tangential spring or a non-open status (sorted by (i, j));
+    ``wall_contact_grain, wall_contact_wall, wall_contact_status`` the closed
+    grain-wall contacts; ``contact_fn``/``contact_ft``/``wall_contact_fn`` the
+    contact forces (F_n, F_t of Eq. 9) of the last force evaluation. Statuses
+    are the codes of :mod:`granfail.contacts`. ``force``, ``torque`` and
+    ``wall_force`` are the total forces of the last evaluation, which the
+    velocity-Verlet step needs for its first half kick.
+    """
+
+    radius: np.ndarray
+    mass: np.ndarray
+    inertia: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray
+    theta: np.ndarray
+    omega: np.ndarray
+    wall_pos: np.ndarray
+    wall_vel: np.ndarray
+    wall_mass: np.ndarray
+    force: np.ndarray
+    torque: np.ndarray
+    wall_force: np.ndarray
+    time: float = 0.0
+    step: int = 0
+    contact_i: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int32))
+    contact_j: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int32))
+    contact_xi: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    contact_status: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int8))
+    contact_fn: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    contact_ft: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    wall_contact_grain: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int32))
+    wall_contact_wall: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int8))
+    wall_contact_status: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int8))
+    wall_contact_fn: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+
+    ARRAYS = ("radius", "mass", "inertia", "pos", "vel", "theta", "omega", "wall_pos", "wall_vel",
+              "wall_mass", "force", "torque", "wall_force",
+              "contact_i", "contact_j", "contact_xi", "contact_status", "contact_fn", "contact_ft",
+              "wall_contact_grain", "wall_contact_wall", "wall_contact_status", "wall_contact_fn")
+
+    @property
+    def n(self) -> int:
+        return self.radius.shape[0]
+
+    def copy(self) -> "State":
+        return State(**{k: getattr(self, k).copy() for k in self.ARRAYS}, time=self.time, step=self.step)
+
+    def kinetic_energy(self) -> float:
+        """Translational plus rotational kinetic energy of the grains (Eq. 25)."""
+        v2 = np.einsum("ij,ij->i", self.vel, self.vel)
+        return float(0.5 * (self.mass @ v2) + 0.5 * (self.inertia @ (self.omega * self.omega)))
+
+    def wall_kinetic_energy(self) -> float:
+        return float(0.5 * self.wall_mass @ (self.wall_vel * self.wall_vel))
+
+    def box_lengths(self) -> tuple[float, float]:
+        """(L_x, L_y): distances between opposite walls."""
+        return (float(self.wall_pos[RIGHT] - self.wall_pos[LEFT]),
+                float(self.wall_pos[TOP] - self.wall_pos[BOTTOM]))
+
+    def equal(self, other: "State") -> bool:
+        """Bitwise equality of every array, the time and the step."""
+        if self.step != other.step or self.time != other.time:
+            return False
+        return all(np.array_equal(getattr(self, k), getattr(other, k)) for k in self.ARRAYS)
+
+
+def grain_masses(radius: np.ndarray, density: float) -> tuple[np.ndarray, np.ndarray]:
+    """2D disks: m = rho pi r^2, I = m r^2 / 2."""
+    mass = density * np.pi * radius * radius
+    return mass, 0.5 * mass * radius * radius
+
+
+def initial_state(p: SceneParams) -> State:
+    """Initially separated grains for the preparation of Sec. II D.
+
+    Radii uniform in [r_min, r_max] and velocities uniform in
+    [-v_init, v_init] are drawn from one PCG64 stream seeded by ``p.seed``.
+    Grains sit in a square grid of cells (row by row, so grain index follows
+    space, which keeps memory access local in the kernel), jittered inside
+    their cell without overlap. The box starts at side L, enlarged only if the
+    grid would not fit the largest grains.
+    """
+    rng = np.random.Generator(np.random.PCG64(p.seed))
+    n = p.n
+    radius = rng.uniform(p.r_min, p.r_max, n)
+    vel = rng.uniform(-p.v_init, p.v_init, (n, 2))
+    ncol = int(np.ceil(np.sqrt(n)))
+    nrow = int(np.ceil(n / ncol))
+    cell = max(p.box_length / ncol, 2.05 * p.r_max)
+    side_x, side_y = cell * ncol, cell * nrow
+    side = max(side_x, side_y)
+    idx = np.arange(n)
+    centre = np.stack([(idx % ncol + 0.5) * cell, (idx // ncol + 0.5) * cell], axis=1)
+    centre += 0.5 * (side - np.array([side_x, side_y]))
+    room = 0.5 * cell - radius  # each grain stays inside its own cell
+    jitter = rng.uniform(-1.0, 1.0, (n, 2)) * (0.9 * room)[:, None]
+    pos = centre + jitter
+    mass, inertia = grain_masses(radius, p.density)
+    mw = p.wall_mass
+    return State(
+        radius=radius, mass=mass, inertia=inertia, pos=pos, vel=vel,
+        theta=np.zeros(n), omega=np.zeros(n),
+        wall_pos=np.array([0.0, side, 0.0, side]), wall_vel=np.zeros(4),
+        wall_mass=np.full(4, mw),
+        force=np.zeros((n, 2)), torque=np.zeros(n), wall_force=np.zeros(4),
+    )
