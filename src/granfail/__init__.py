@@ -1,1 +1,26 @@
-"""granfail."""
+"""granfail: what triggers failure in frictional granular packings.
+
+A 2D soft-disk DEM in a biaxial box (Welker & McNamara, PRE 79, 061305, 2009,
+Sec. II), the stiffness matrix of the contact network as a sparse PETSc
+matrix, and its null modes with SLEPc (Sec. III).
+
+Quick start::
+
+    import granfail as gf
+    scene = gf.Scene(n=16, seed=0)
+    prep = scene.prepare()            # PreparationReport: kinetic energy per stage
+    result = scene.load(out="run.h5")  # LoadResult: series, events, failure time, R
+"""
+__version__ = "0.1.0"
+
+from .params import ContactLaw, ParameterError, SceneParams, WallSpec  # noqa: E402
+from .scene import State, initial_state  # noqa: E402
+from .contacts import EventLog, ContactNetwork, contact_network  # noqa: E402
+from .protocols import (FailureCriterion, LoadingProtocol, LoadResult, PreparationProtocol,  # noqa: E402
+                        PreparationReport, load, prepare)
+from .recording import RunFile, RunWriter  # noqa: E402
+from .api import Scene  # noqa: E402
+
+__all__ = ["__version__", "ContactLaw", "ParameterError", "SceneParams", "WallSpec", "State", "initial_state",
+           "EventLog", "ContactNetwork", "contact_network", "FailureCriterion", "LoadingProtocol", "LoadResult",
+           "PreparationProtocol", "PreparationReport", "load", "prepare", "RunFile", "RunWriter", "Scene"]

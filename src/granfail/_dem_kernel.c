@@ -239,21 +239,6 @@ fail:
     return -1;
 }
 
-static int needs_build(const gf_nlist *nl, const gf_sys *s, const gf_params *p) {
-    if (!nl->built) return 1;
-    const double lim = 0.25 * p->skin * p->skin; /* (skin/2)^2 */
-    const double *x = s->pos, *x0 = nl->ref_pos;
-    for (int w = 0; w < 4; w++) {
-        double d = s->wall_pos[w] - nl->ref_wall[w];
-        if (d * d >= lim) return 1;
-    }
-    for (int i = 0; i < 2 * s->n; i += 2) {
-        double dx = x[i] - x0[i], dy = x[i + 1] - x0[i + 1];
-        if (dx * dx + dy * dy >= lim) return 1;
-    }
-    return 0;
-}
-
 double gf_wall_applied_force(const gf_params *p, int w, double t) {
     double s = t - p->wall_t_start[w], ts = p->wall_t_smooth[w], ramp;
     if (s <= 0.0) ramp = 0.0;
@@ -386,15 +371,15 @@ int gf_forces(gf_nlist *nl, const gf_sys *s, const gf_params *p) {
     return 0;
 }
 
-static inline void kick(gf_sys *s, double h) {
+static inline void kick(gf_sys *s, const double *inv_m, const double *inv_I, double h) {
     const int n = s->n;
     double *v = s->vel, *om = s->omega;
-    const double *f = s->force, *tq = s->torque, *m = s->mass, *I = s->inertia;
+    const double *f = s->force, *tq = s->torque;
     for (int i = 0; i < n; i++) {
-        const double a = h / m[i];
+        const double a = h * inv_m[i];
         v[2 * i] += a * f[2 * i];
         v[2 * i + 1] += a * f[2 * i + 1];
-        om[i] += h / I[i] * tq[i];
+        om[i] += h * inv_I[i] * tq[i];
     }
     for (int w = 0; w < 4; w++) s->wall_vel[w] += h / s->wall_mass[w] * s->wall_force[w];
 }
@@ -403,24 +388,40 @@ int64_t gf_run(gf_nlist *nl, gf_sys *s, const gf_params *p, int64_t nsteps, int 
     const int n = s->n;
     const double dt = p->dt, h = 0.5 * dt;
     if (!nl->built && gf_build(nl, s, p)) return -1;
+    /* reciprocals once per call: divisions would dominate the two kicks */
+    double *inv_m = (double *)malloc((size_t)(2 * n) * sizeof(double));
+    if (!inv_m) return -1;
+    double *inv_I = inv_m + n;
+    for (int i = 0; i < n; i++) { inv_m[i] = 1.0 / s->mass[i]; inv_I[i] = 1.0 / s->inertia[i]; }
+    const double lim = 0.25 * p->skin * p->skin; /* rebuild once anything moved skin/2 */
     int64_t done = 0;
     for (; done < nsteps; done++) {
-        kick(s, h);
+        kick(s, inv_m, inv_I, h);
         double *x = s->pos, *v = s->vel, *th = s->theta, *om = s->omega;
+        const double *x0 = nl->ref_pos;
+        double dmax = 0.0;
         for (int i = 0; i < n; i++) {
-            x[2 * i] += dt * v[2 * i];
-            x[2 * i + 1] += dt * v[2 * i + 1];
+            const double a = x[2 * i] + dt * v[2 * i], b = x[2 * i + 1] + dt * v[2 * i + 1];
+            x[2 * i] = a;
+            x[2 * i + 1] = b;
             th[i] += dt * om[i];
+            const double dx = a - x0[2 * i], dy = b - x0[2 * i + 1], d = dx * dx + dy * dy;
+            dmax = d > dmax ? d : dmax;
         }
-        for (int w = 0; w < 4; w++) s->wall_pos[w] += dt * s->wall_vel[w];
+        for (int w = 0; w < 4; w++) {
+            s->wall_pos[w] += dt * s->wall_vel[w];
+            const double d = s->wall_pos[w] - nl->ref_wall[w];
+            dmax = d * d > dmax ? d * d : dmax;
+        }
         *s->step += 1;
         /* time as step * dt, not a running sum, so it never drifts */
-        *s->time = (double)(*s->step) * dt + 0.0;
-        if (needs_build(nl, s, p) && gf_build(nl, s, p)) return -1;
-        if (gf_forces(nl, s, p)) return -1;
-        kick(s, h);
+        *s->time = (double)(*s->step) * dt;
+        if (dmax >= lim && gf_build(nl, s, p)) { free(inv_m); return -1; }
+        if (gf_forces(nl, s, p)) { free(inv_m); return -1; }
+        kick(s, inv_m, inv_I, h);
         if (nl->n_events >= max_events) { done++; break; }
     }
+    free(inv_m);
     return done;
 }
 

@@ -1,0 +1,354 @@
+"""Wall force programs and the paper's protocols: preparation (Sec. II D) and
+slow vertical loading until failure (Sec. II E).
+
+Both protocols advance a :class:`~granfail.scene.State` in place through the
+compiled :class:`~granfail.kernel.Stepper`, in chunks of one recording
+interval, so that Python work (recording, failure detection, progress) costs
+a fixed fraction of the run whatever N is.
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .contacts import FRICTIONLESS, STICKING, EventLog
+from .kernel import DAMP_CENTRE_OF_MASS, DAMP_GRAINS, DAMP_NONE, KernelParams, Stepper
+from .params import ParameterError, SceneParams
+from .recording import Series, observables
+from .scene import BOTTOM, LEFT, RIGHT, TOP, State, initial_state
+
+__all__ = ["PreparationProtocol", "PreparationReport", "prepare", "FailureCriterion", "LoadingProtocol",
+           "LoadResult", "load", "loading_kernel_params", "switch_friction_on"]
+
+
+def _positive(name, v, allow_zero=False):
+    ok = isinstance(v, (int, float)) and math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
+    if not ok:
+        raise ParameterError(f"{name}={v!r}: must be a finite {'non-negative' if allow_zero else 'positive'} number")
+
+
+@dataclass(frozen=True)
+class PreparationProtocol:
+    """Sec. II D: frictionless, initially separated grains pressed by a constant
+    inward force f0 on every wall; a global viscous damping of the centre-of-mass
+    motion for ``compress_time``, then a viscous damping of each grain's motion
+    for ``settle_time``; then friction is switched on. Both damping forces are
+    ``-damping_rate m v`` (with v the centre-of-mass velocity in the first stage)."""
+
+    compress_time: float = 10.0
+    settle_time: float = 40.0
+    damping_rate: float = 1.0
+    record_events: bool = False
+
+    def __post_init__(self):
+        _positive("compress_time", self.compress_time)
+        _positive("settle_time", self.settle_time, allow_zero=True)
+        _positive("damping_rate", self.damping_rate, allow_zero=True)
+
+
+@dataclass
+class PreparationReport:
+    """Kinetic energies after each stage (the paper: (6.9 +- 0.1)e-8 and
+    (3.0 +- 6.1)e-9 for N = 16) and the packing obtained."""
+
+    ke_after_compression: float
+    ke_after_settling: float
+    steps: int
+    wall_time: float
+    box: tuple
+    n_contacts: int
+    n_wall_contacts: int
+    events: EventLog = field(default_factory=EventLog.empty, repr=False)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d.pop("events")
+        return d
+
+
+def _constant_walls(f0: float) -> dict:
+    return dict(wall_f0=(f0,) * 4, wall_rate=(0.0,) * 4, wall_t_start=(0.0,) * 4, wall_t_smooth=(0.0,) * 4)
+
+
+def switch_friction_on(state: State) -> None:
+    """End of preparation: closed frictionless grain contacts become sticking
+    with an unstretched tangential spring (walls stay frictionless)."""
+    m = state.contact_status == FRICTIONLESS
+    state.contact_status[m] = STICKING
+    state.contact_xi[m] = 0.0
+    state.contact_ft[m] = 0.0
+
+
+def _run_for(stepper: Stepper, kp: KernelParams, nsteps: int, chunk: int, progress=None):
+    logs = []
+    left = nsteps
+    while left > 0:
+        done, ev = stepper.advance(kp, min(chunk, left))
+        left -= done
+        if len(ev):
+            logs.append(ev)
+        if progress is not None:
+            progress(done)
+    return EventLog.concatenate(logs)
+
+
+def prepare(params: SceneParams, protocol: PreparationProtocol = PreparationProtocol(),
+            state: State | None = None, progress=None) -> tuple[State, PreparationReport]:
+    """Prepare a packing (Sec. II D) from ``initial_state(params)``.
+
+    Returns the state (friction switched on, ready for :func:`load`) and a
+    :class:`PreparationReport`. ``progress``, if given, is called with the
+    number of steps done after each chunk.
+    """
+    t0 = _time.perf_counter()
+    state = initial_state(params) if state is None else state
+    dt = params.time_step
+    base = dict(friction=False, record_events=protocol.record_events, **_constant_walls(params.f0))
+    kp1 = KernelParams.from_scene(params, damping_mode=DAMP_CENTRE_OF_MASS,
+                                  damping_rate=protocol.damping_rate, **base)
+    kp2 = kp1.replace(damping_mode=DAMP_GRAINS)
+    stepper = Stepper(state, kp1)
+    chunk = max(1, int(round(1.0 / dt)))
+    n1 = int(round(protocol.compress_time / dt))
+    n2 = int(round(protocol.settle_time / dt))
+    ev1 = _run_for(stepper, kp1, n1, chunk, progress)
+    ke1 = state.kinetic_energy()
+    ev2 = _run_for(stepper, kp2, n2, chunk, progress)
+    ke2 = state.kinetic_energy()
+    switch_friction_on(state)
+    report = PreparationReport(
+        ke_after_compression=ke1, ke_after_settling=ke2, steps=n1 + n2,
+        wall_time=_time.perf_counter() - t0, box=state.box_lengths(),
+        n_contacts=int(state.contact_i.size), n_wall_contacts=int(state.wall_contact_grain.size),
+        events=EventLog.concatenate([ev1, ev2]))
+    return state, report
+
+
+@dataclass(frozen=True)
+class FailureCriterion:
+    """When loading counts as failed: the kinetic energy exceeds ``ke_factor``
+    times its baseline (the median over the preceding ``baseline_window``,
+    ending ``baseline_gap`` before now, never below ``ke_floor``), and within
+    ``confirm_window`` after that crossing the deviatoric strain (Eq. 33)
+    moves by more than ``strain_jump``. The failure time is the crossing."""
+
+    ke_factor: float = 100.0
+    baseline_window: float = 20.0
+    baseline_gap: float = 1.0
+    ke_floor: float = 1e-14
+    strain_jump: float = 2e-3
+    confirm_window: float = 5.0
+
+    def __post_init__(self):
+        for k, v in asdict(self).items():
+            _positive(k, v)
+        if self.ke_factor <= 1:
+            raise ParameterError(f"ke_factor={self.ke_factor!r}: must be > 1")
+
+
+@dataclass(frozen=True)
+class LoadingProtocol:
+    """Sec. II E: vertical wall force f0 + eps t (Eq. 6), with a parabolic start
+    of ``smooth_time`` so the force is continuously differentiable; horizontal
+    walls stay at f0. ``rate=None`` means eps = 1.28e-3 L (the paper's value for
+    N = 16, scaled with the box side). Loading stops ``tail`` after a detected
+    failure (if ``stop_at_failure``) or at ``t_max`` (loading time)."""
+
+    rate: float | None = None
+    smooth_time: float = 10.0
+    t_max: float = 5000.0
+    tail: float = 5.0
+    stop_at_failure: bool = True
+    record_interval: float = 0.05
+    snapshot_interval: float = 100.0
+    pre_failure_interval: float = 0.5
+    pre_failure_snapshots: int = 8
+    record_events: bool = True
+    failure: FailureCriterion = field(default_factory=FailureCriterion)
+
+    def __post_init__(self):
+        if self.rate is not None:
+            _positive("rate", self.rate, allow_zero=True)
+        _positive("smooth_time", self.smooth_time, allow_zero=True)
+        _positive("t_max", self.t_max)
+        _positive("tail", self.tail, allow_zero=True)
+        _positive("record_interval", self.record_interval)
+        _positive("snapshot_interval", self.snapshot_interval)
+        _positive("pre_failure_interval", self.pre_failure_interval)
+        if not isinstance(self.pre_failure_snapshots, int) or self.pre_failure_snapshots < 0:
+            raise ParameterError(f"pre_failure_snapshots={self.pre_failure_snapshots!r}: must be an integer >= 0")
+
+    def loading_rate(self, params: SceneParams) -> float:
+        return 1.28e-3 * params.box_length if self.rate is None else self.rate
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def loading_kernel_params(params: SceneParams, protocol: LoadingProtocol, t_start: float) -> KernelParams:
+    """Kernel parameters of the loading stage that starts at time ``t_start``."""
+    eps = protocol.loading_rate(params)
+    rates = [0.0] * 4
+    rates[BOTTOM] = rates[TOP] = eps
+    return KernelParams.from_scene(
+        params, friction=True, record_events=protocol.record_events, damping_mode=DAMP_NONE,
+        wall_f0=(params.f0,) * 4, wall_rate=tuple(rates), wall_t_start=(t_start,) * 4,
+        wall_t_smooth=(protocol.smooth_time,) * 4)
+
+
+@dataclass
+class LoadResult:
+    """What :func:`load` returns: the final state, the series, the events and
+    the failure (``failure_time`` is loading time, None if none detected)."""
+
+    state: State
+    series: dict
+    events: EventLog
+    failure_detected: bool
+    failure_time: float | None
+    failure_R: float | None
+    t_start: float
+    steps: int
+    wall_time: float
+    stopped_because: str
+    snapshots: list = field(default_factory=list, repr=False)
+
+
+class _FailureDetector:
+    """Streaming version of :class:`FailureCriterion` over the recorded samples."""
+
+    def __init__(self, crit: FailureCriterion, dt_sample: float):
+        self.crit = crit
+        nwin = max(2, int(round(crit.baseline_window / dt_sample)))
+        ngap = max(1, int(round(crit.baseline_gap / dt_sample)))
+        self.history = deque(maxlen=nwin + ngap)
+        self.ngap = ngap
+        self.candidate = None  # (time, strain) at the crossing
+        self.failure_time = None
+
+    def update(self, t: float, ke: float, eps_d: float) -> bool:
+        c = self.crit
+        if self.failure_time is not None:
+            return True
+        if self.candidate is not None:
+            tc, ec = self.candidate
+            if abs(eps_d - ec) > c.strain_jump:
+                self.failure_time = tc
+                return True
+            if t - tc > c.confirm_window:
+                self.candidate = None
+        hist = list(self.history)[:-self.ngap] if len(self.history) > self.ngap else []
+        if self.candidate is None and len(hist) >= 2:
+            base = max(float(np.median(hist)), c.ke_floor)
+            if ke > c.ke_factor * base:
+                self.candidate = (t, eps_d)
+        self.history.append(ke)
+        return False
+
+
+def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingProtocol(),
+         recorder=None, progress=None, t_start: float | None = None) -> LoadResult:
+    """Load a prepared packing (Sec. II E) until failure plus ``tail``, or ``t_max``.
+
+    ``state`` is advanced in place. ``recorder`` (a
+    :class:`~granfail.recording.RunWriter`) receives the series, the events and
+    the snapshots as they come; without one they are kept in memory only.
+    ``t_start`` is the time loading began (default: now), which a restart from
+    a snapshot passes on so the force program continues where it was.
+    ``progress`` is called with the loading time reached after each chunk.
+    """
+    t_wall = _time.perf_counter()
+    dt = params.time_step
+    t0 = state.time if t_start is None else float(t_start)
+    kp = loading_kernel_params(params, protocol, t0)
+    stepper = Stepper(state, kp)
+    rec_every = max(1, int(round(protocol.record_interval / dt)))
+    snap_every = max(rec_every, int(round(protocol.snapshot_interval / dt / rec_every)) * rec_every)
+    ring_every = max(rec_every, int(round(protocol.pre_failure_interval / dt / rec_every)) * rec_every)
+    step0 = int(round(t0 / dt))
+    last_step = step0 + int(round(protocol.t_max / dt))
+    series = Series()
+    ref = state.box_lengths()
+    if recorder is not None and recorder.reference_box is not None:
+        ref = recorder.reference_box
+    elif recorder is not None:
+        recorder.set_reference(t0, ref)
+    detector = _FailureDetector(protocol.failure, rec_every * dt)
+    ring = deque(maxlen=protocol.pre_failure_snapshots)
+    logs, snapshots = [], []
+    stop_step, why = last_step, "t_max reached"
+    steps_done = 0
+
+    def sample():
+        obs = observables(state, params, kp, t0, ref)
+        series.append(obs)
+        if recorder is not None:
+            recorder.append_series(obs)
+        return obs
+
+    def snapshot(label):
+        snapshots.append((label, state.time))
+        if recorder is not None:
+            recorder.write_snapshot(state, label, t_start=t0)
+
+    if state.step == step0:
+        sample()
+        snapshot("start")
+    while state.step < stop_step:
+        # chunks end on the recording grid counted from the loading start, so a
+        # run restarted from a snapshot samples at the same times
+        nxt = min(stop_step, step0 + ((state.step - step0) // rec_every + 1) * rec_every)
+        done, ev = stepper.advance(kp, nxt - state.step)
+        steps_done += done
+        if len(ev):
+            logs.append(ev)
+            if recorder is not None:
+                recorder.append_events(ev)
+        if state.step != nxt:
+            continue  # stopped early to drain a full event buffer
+        obs = sample()
+        k = state.step - step0
+        if k % ring_every == 0 and ring.maxlen:
+            ring.append(state.copy())
+        if k % snap_every == 0:
+            snapshot("periodic")
+        if detector.update(obs["time"], obs["ekin"], obs["eps_d"]) and stop_step == last_step:
+            if protocol.stop_at_failure:
+                stop_step = min(last_step, state.step + int(round(protocol.tail / dt)))
+                why = "failure detected, tail done"
+            else:
+                why = "failure detected, t_max reached"
+            tf = detector.failure_time
+            for s in ring:  # the states just before failure, for the stiffness analysis
+                if s.time - t0 <= tf + 1e-12:
+                    snapshots.append(("pre_failure", s.time))
+                    if recorder is not None:
+                        recorder.write_snapshot(s, "pre_failure", t_start=t0)
+        if progress is not None:
+            progress(state.time - t0)
+    snapshot("final")
+    tf = detector.failure_time
+    R = None
+    if tf is not None:
+        f = params.f0 + protocol.loading_rate(params) * _ramp(tf, protocol.smooth_time)
+        R = (f - params.f0) / params.f0
+    events = EventLog.concatenate(logs)
+    result = LoadResult(state=state, series=series.as_arrays(), events=events,
+                        failure_detected=tf is not None, failure_time=tf, failure_R=R, t_start=t0,
+                        steps=steps_done, wall_time=_time.perf_counter() - t_wall, stopped_because=why,
+                        snapshots=snapshots)
+    if recorder is not None:
+        recorder.write_failure(result)
+    return result
+
+
+def _ramp(s: float, ts: float) -> float:
+    if s <= 0:
+        return 0.0
+    if s < ts:
+        return 0.5 * s * s / ts
+    return s - 0.5 * ts
