@@ -96,6 +96,15 @@ def init(argv: Iterable[str] | None = None) -> None:
         argv = ["granfail"]
     options = argv[1:]
     parse_petsc_args(options)  # reject malformed input before PETSc sees it
+    if not initialized() and "petsc4py.PETSc" in sys.modules:
+        # someone imported petsc4py directly: it is running, adopt it
+        _modules["PETSc"] = sys.modules["petsc4py.PETSc"]
+        import slepc4py
+
+        slepc4py.init(argv)
+        from slepc4py import SLEPc as _SLEPc
+
+        _modules["SLEPc"] = _SLEPc
     if initialized():
         opts = _modules["PETSc"].Options()
         for name, value in parse_petsc_args(options):

@@ -114,11 +114,13 @@ class Stepper:
         self._sync_contacts()
         return done, EventLog(*self._nl.drain_events())
 
-    def evaluate_forces(self, kp: KernelParams) -> None:
-        """One force evaluation at the current positions and velocities (no step)."""
+    def evaluate_forces(self, kp: KernelParams) -> EventLog:
+        """One force evaluation at the current positions and velocities (no
+        step): springs advance by their rate times ``kp.dt``. Returns the
+        status changes it caused."""
         self._nl.forces(self._view(), kp)
         self._sync_contacts()
-        self._nl.drain_events()
+        return EventLog(*self._nl.drain_events())
 
     def _sync_contacts(self) -> None:
         i, j, xi, st, fn, ft = self._nl.pairs()

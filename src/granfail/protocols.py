@@ -317,12 +317,13 @@ def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingP
         if k % snap_every == 0:
             snapshot("periodic")
         if detector.update(obs["time"], obs["ekin"], obs["eps_d"]) and stop_step == last_step:
+            tf = detector.failure_time
             if protocol.stop_at_failure:
-                stop_step = min(last_step, state.step + int(round(protocol.tail / dt)))
+                # the tail counts from the failure time, not from its confirmation
+                stop_step = min(last_step, max(state.step, step0 + int(round((tf + protocol.tail) / dt))))
                 why = "failure detected, tail done"
             else:
                 why = "failure detected, t_max reached"
-            tf = detector.failure_time
             for s in ring:  # the states just before failure, for the stiffness analysis
                 if s.time - t0 <= tf + 1e-12:
                     snapshots.append(("pre_failure", s.time))

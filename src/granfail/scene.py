@@ -20,7 +20,7 @@ import numpy as np
 
 from .params import SceneParams
 
-__all__ = ["LEFT", "RIGHT", "BOTTOM", "TOP", "WALL_NAMES", "State", "initial_state", "grain_masses"]
+__all__ = ["LEFT", "RIGHT", "BOTTOM", "TOP", "WALL_NAMES", "State", "initial_state", "make_state", "grain_masses"]
 
 LEFT, RIGHT, BOTTOM, TOP = 0, 1, 2, 3
 WALL_NAMES = ("left", "right", "bottom", "top")
@@ -138,3 +138,28 @@ def initial_state(p: SceneParams) -> State:
         wall_mass=np.full(4, mw),
         force=np.zeros((n, 2)), torque=np.zeros(n), wall_force=np.zeros(4),
     )
+
+
+def make_state(pos, radius, vel=None, omega=None, walls=(0.0, 1.0, 0.0, 1.0), density: float = 1.0,
+               wall_mass: float = 0.01, mass=None, inertia=None) -> State:
+    """A hand-built state (constructed test cases, custom geometries).
+
+    ``walls`` are the positions (left x, right x, bottom y, top y). Masses and
+    moments of inertia default to those of uniform disks of ``density``.
+    """
+    pos = np.array(pos, dtype=np.float64).reshape(-1, 2)
+    n = pos.shape[0]
+    radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (n,)).copy()
+    if np.any(radius <= 0):
+        raise ValueError("radius: every radius must be positive")
+    m, inert = grain_masses(radius, density)
+    if mass is not None:
+        m = np.broadcast_to(np.asarray(mass, np.float64), (n,)).copy()
+    if inertia is not None:
+        inert = np.broadcast_to(np.asarray(inertia, np.float64), (n,)).copy()
+    vel = np.zeros((n, 2)) if vel is None else np.array(vel, dtype=np.float64).reshape(n, 2)
+    omega = np.zeros(n) if omega is None else np.array(omega, dtype=np.float64).reshape(n)
+    return State(radius=radius, mass=m, inertia=inert, pos=pos, vel=vel, theta=np.zeros(n), omega=omega,
+                 wall_pos=np.array(walls, dtype=np.float64), wall_vel=np.zeros(4),
+                 wall_mass=np.full(4, float(wall_mass)), force=np.zeros((n, 2)), torque=np.zeros(n),
+                 wall_force=np.zeros(4))

@@ -360,9 +360,8 @@ def assemble_coo(net: ContactNetwork, law, dofs: DofMap | None = None,
 
 # ---------------------------------------------------------------- PETSc
 def _petsc():
-    from . import _petsc  # noqa: F401  - sets PETSC_DIR/SLEPC_DIR before petsc4py loads
-    from petsc4py import PETSc
-    return PETSc
+    from . import _petsc  # the one place that sets PETSC_DIR and starts PETSc
+    return _petsc.PETSc
 
 
 def row_ownership(n: int, size: int, rank: int) -> tuple[int, int]:

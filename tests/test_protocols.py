@@ -1,0 +1,106 @@
+"""Preparation and loading protocols, recording and restarts."""
+import numpy as np
+import pytest
+
+from granfail.contacts import FRICTIONLESS, OPEN, STICKING
+from granfail.params import SceneParams
+from granfail.protocols import LoadingProtocol, PreparationProtocol, load, prepare
+from granfail.recording import RunFile, RunWriter, load_state, save_state
+from granfail.scene import BOTTOM, LEFT, RIGHT, TOP
+
+FAST_PREP = PreparationProtocol(compress_time=5.0, settle_time=5.0)
+
+
+@pytest.fixture(scope="module")
+def prepared16():
+    p = SceneParams(n=16, seed=11)
+    state, report = prepare(p)
+    return p, state, report
+
+
+def test_preparation_report_and_friction_switch(prepared16):
+    p, state, report = prepared16
+    assert report.ke_after_settling < report.ke_after_compression
+    assert report.ke_after_settling < 1e-8
+    assert report.n_contacts > 0 and report.n_wall_contacts >= 4
+    closed = state.contact_status != OPEN
+    assert np.all(state.contact_status[closed] == STICKING), "friction is on after preparation"
+    assert not np.any(state.contact_status == FRICTIONLESS)
+    lx, ly = report.box
+    assert 0.5 < lx < 1.0 and 0.5 < ly < 1.0
+
+
+def test_wall_forces_balance_contact_forces_after_preparation(prepared16):
+    """Every wall is in equilibrium: the normal forces of its contacts add up
+    to the applied f0; every grain of the network feels no net force."""
+    p, state, _ = prepared16
+    for w in (LEFT, RIGHT, BOTTOM, TOP):
+        on_w = state.wall_contact_wall == w
+        assert on_w.any()
+        assert state.wall_contact_fn[on_w].sum() == pytest.approx(p.f0, rel=1e-6)
+    assert np.abs(state.wall_force).max() < 1e-6 * p.f0
+    assert np.abs(state.force).max() < 1e-6 * p.f0
+
+
+def test_same_seed_is_bitwise_identical_and_other_seed_differs():
+    p = SceneParams(n=16, seed=4)
+    a, _ = prepare(p, FAST_PREP)
+    b, _ = prepare(p, FAST_PREP)
+    assert a.equal(b)
+    c, _ = prepare(p.replace(seed=5), FAST_PREP)
+    assert not np.array_equal(a.pos, c.pos)
+
+
+def test_restart_from_snapshot_is_bitwise(tmp_path):
+    """Load 30 time units with snapshots every 10; restarting from the one at
+    t = 10 reproduces the uninterrupted final state and events bit for bit."""
+    p = SceneParams(n=16, seed=2)
+    state, _ = prepare(p, FAST_PREP)
+    proto = LoadingProtocol(t_max=30.0, snapshot_interval=10.0, rate=0.005)
+    path = tmp_path / "run.h5"
+    with RunWriter(str(path), p) as w:
+        ref = load(state, p, proto, recorder=w)
+    with RunFile(str(path)) as rf:
+        info = rf.snapshot_info()
+        names = [n for n, t, _, lab in info if lab == "periodic"]
+        assert len(names) >= 2
+        snap = rf.snapshot(names[0])
+        t_start = rf.t_start
+        assert rf.params == p
+    t_snap = snap.time
+    restarted = load(snap, p, proto, t_start=t_start)
+    assert restarted.state.equal(ref.state)
+    later = ref.events.time > t_snap
+    np.testing.assert_array_equal(restarted.events.step, ref.events.step[later])
+    np.testing.assert_array_equal(restarted.events.new, ref.events.new[later])
+
+
+def test_state_file_roundtrip(tmp_path, prepared16):
+    _, state, _ = prepared16
+    save_state(str(tmp_path / "s.h5"), state)
+    assert load_state(str(tmp_path / "s.h5")).equal(state)
+
+
+def test_loading_to_failure_is_detected_and_recorded(tmp_path):
+    """A fast load (10x the paper's rate) of a 16-grain packing fails: the
+    kinetic energy jumps with the strain, and the run file holds the series,
+    the events and snapshots just before failure."""
+    p = SceneParams(n=16, seed=0)
+    state, _ = prepare(p, FAST_PREP)
+    proto = LoadingProtocol(rate=1.28e-2, t_max=600.0, tail=2.0)
+    path = tmp_path / "run.h5"
+    with RunWriter(str(path), p) as w:
+        res = load(state, p, proto, recorder=w)
+    assert res.failure_detected and res.stopped_because.startswith("failure")
+    s = res.series
+    k = np.searchsorted(s["time"], res.failure_time)
+    assert s["ekin"][k:].max() > 100 * np.median(s["ekin"][max(0, k - 200):k - 20])
+    assert s["time"][-1] == pytest.approx(res.failure_time + proto.tail, abs=0.2)
+    with RunFile(str(path)) as rf:
+        assert rf.failure_time == pytest.approx(res.failure_time)
+        labels = [lab for *_, lab in rf.snapshot_info()]
+        assert "pre_failure" in labels
+        assert len(rf.events) == len(res.events) > 0
+        np.testing.assert_array_equal(rf.series["ekin"], s["ekin"])
+        pre = rf.snapshot_at(res.failure_time)
+        assert pre.time - rf.t_start <= res.failure_time
