@@ -104,3 +104,22 @@ def test_loading_to_failure_is_detected_and_recorded(tmp_path):
         np.testing.assert_array_equal(rf.series["ekin"], s["ekin"])
         pre = rf.snapshot_at(res.failure_time)
         assert pre.time - rf.t_start <= res.failure_time
+
+
+def test_tiled_packing_relaxes_to_equilibrium(prepared16):
+    """Four copies of a packing in a box twice the size, relaxed under the
+    walls' f0 = 0.8 L, end in equilibrium with every grain inside the box."""
+    from granfail.scene import tile_state
+    p, state, _ = prepared16
+    tiled = tile_state(state, 2, 2)
+    assert tiled.n == 64
+    assert tiled.contact_i.size == 4 * state.contact_i.size
+    assert np.all(tiled.contact_i < tiled.contact_j)
+    p64 = p.replace(n=64)
+    relaxed, rep = prepare(p64, PreparationProtocol(compress_time=3.0, settle_time=5.0), state=tiled)
+    assert rep.ke_after_settling < 1e-8
+    assert np.abs(relaxed.wall_force).max() < 1e-5 * p64.f0
+    lo = relaxed.wall_pos[[LEFT, BOTTOM]]
+    hi = relaxed.wall_pos[[RIGHT, TOP]]
+    assert np.all(relaxed.pos > lo) and np.all(relaxed.pos < hi)
+    assert 2 * rep.n_contacts / 64 > 2.5

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import statistics
@@ -24,18 +25,32 @@ from .kernel import Stepper
 from .params import SceneParams
 from .protocols import LoadingProtocol, PreparationProtocol, load, loading_kernel_params, prepare
 from .recording import load_state, save_state
+from .scene import tile_state
 
 TARGETS = {16: ("us_per_step", 1.5, "<="), 4096: ("particle_steps_per_s", 1.5e7, ">="),
            65536: ("particle_steps_per_s", 1.3e7, ">=")}
-BENCH_PREP = PreparationProtocol(compress_time=3.0, settle_time=1.0)
+BENCH_PREP = PreparationProtocol(compress_time=10.0, settle_time=5.0)
+RELAX_TILED = PreparationProtocol(compress_time=2.0, settle_time=1.0)
+TILE_BASE = 1024
 
 
 def bench_packing(n: int, seed: int, cache: str | None):
+    """A dense packing of n grains with friction on.
+
+    Up to 1024 grains: the preparation of Sec. II D, shortened to 10 + 5 time
+    units. Larger n = 1024 k^2: a 1024-grain packing tiled k x k and relaxed
+    for 3 time units under the walls (walls far from the grains would need a
+    compression time growing with the box side)."""
     params = SceneParams(n=n, seed=seed)
     path = os.path.join(cache, f"dem_n{n}_s{seed}.h5") if cache else None
     if path and os.path.exists(path):
         return params, load_state(path)
-    state, _ = prepare(params, BENCH_PREP)
+    k = int(round(math.sqrt(n / TILE_BASE)))
+    if n > TILE_BASE and k * k * TILE_BASE == n:
+        _, base = bench_packing(TILE_BASE, seed, cache)
+        state, _ = prepare(params, RELAX_TILED, state=tile_state(base, k, k))
+    else:
+        state, _ = prepare(params, BENCH_PREP)
     if path:
         os.makedirs(cache, exist_ok=True)
         save_state(path, state)

@@ -20,7 +20,7 @@ import numpy as np
 
 from .params import SceneParams
 
-__all__ = ["LEFT", "RIGHT", "BOTTOM", "TOP", "WALL_NAMES", "State", "initial_state", "make_state", "grain_masses"]
+__all__ = ["LEFT", "RIGHT", "BOTTOM", "TOP", "WALL_NAMES", "State", "initial_state", "make_state", "tile_state", "grain_masses"]
 
 LEFT, RIGHT, BOTTOM, TOP = 0, 1, 2, 3
 WALL_NAMES = ("left", "right", "bottom", "top")
@@ -163,3 +163,47 @@ def make_state(pos, radius, vel=None, omega=None, walls=(0.0, 1.0, 0.0, 1.0), de
                  wall_pos=np.array(walls, dtype=np.float64), wall_vel=np.zeros(4),
                  wall_mass=np.full(4, float(wall_mass)), force=np.zeros((n, 2)), torque=np.zeros(n),
                  wall_force=np.zeros(4))
+
+
+def tile_state(state: State, nx: int, ny: int) -> State:
+    """Copies of a packing side by side, nx by ny, in one box of nx x ny times
+    the size (for building large dense packings quickly; relax the result).
+
+    Grain-grain contacts are copied with their springs and statuses; wall
+    contacts are kept only on the outer walls; interior seams are where the
+    copies' walls were, so grains that touched those walls now face the
+    neighbouring copy. Wall masses scale with the wall lengths. The forces of
+    the last evaluation are cleared (the seams change them).
+    """
+    if nx < 1 or ny < 1:
+        raise ValueError("nx and ny must be >= 1")
+    lx, ly = state.box_lengths()
+    n, k = state.n, nx * ny
+    tiles = [(ix, iy) for iy in range(ny) for ix in range(nx)]
+    shift = np.array([[ix * lx, iy * ly] for ix, iy in tiles])
+    rep = lambda a: np.concatenate([a] * k)  # noqa: E731
+    pos = np.concatenate([state.pos + s for s in shift])
+    off = np.repeat(np.arange(k) * n, state.contact_i.size).astype(np.int32)
+    keep_w, wg, ww, ws, wf = [], [], [], [], []
+    for t, (ix, iy) in enumerate(tiles):
+        w = state.wall_contact_wall
+        outer = ((w == LEFT) & (ix == 0)) | ((w == RIGHT) & (ix == nx - 1)) | \
+                ((w == BOTTOM) & (iy == 0)) | ((w == TOP) & (iy == ny - 1))
+        wg.append(state.wall_contact_grain[outer] + t * n)
+        ww.append(w[outer])
+        ws.append(state.wall_contact_status[outer])
+        wf.append(state.wall_contact_fn[outer])
+    x0, y0 = state.wall_pos[LEFT], state.wall_pos[BOTTOM]
+    wall_mass = state.wall_mass * np.array([ny, ny, nx, nx], float)
+    return State(
+        radius=rep(state.radius), mass=rep(state.mass), inertia=rep(state.inertia), pos=pos,
+        vel=rep(state.vel), theta=rep(state.theta), omega=rep(state.omega),
+        wall_pos=np.array([x0, x0 + nx * lx, y0, y0 + ny * ly]), wall_vel=np.zeros(4), wall_mass=wall_mass,
+        force=np.zeros((n * k, 2)), torque=np.zeros(n * k), wall_force=np.zeros(4),
+        time=state.time, step=state.step,
+        contact_i=(rep(state.contact_i) + off).astype(np.int32), contact_j=(rep(state.contact_j) + off).astype(np.int32),
+        contact_xi=rep(state.contact_xi), contact_status=rep(state.contact_status),
+        contact_fn=rep(state.contact_fn), contact_ft=rep(state.contact_ft),
+        wall_contact_grain=np.concatenate(wg).astype(np.int32), wall_contact_wall=np.concatenate(ww).astype(np.int8),
+        wall_contact_status=np.concatenate(ws).astype(np.int8), wall_contact_fn=np.concatenate(wf),
+    )
