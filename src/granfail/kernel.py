@@ -94,11 +94,22 @@ class Stepper:
                                np.ascontiguousarray(s.wall_contact_status, np.int8),
                                np.ascontiguousarray(s.wall_contact_fn, np.float64))
 
+    _VIEWED = ("radius", "mass", "inertia", "pos", "vel", "theta", "omega", "wall_pos", "wall_vel", "wall_mass",
+               "force", "torque", "wall_force")
+
     def _view(self):
+        """Pointers to the state arrays for the kernel; rebuilt only when an
+        array of the state was replaced rather than modified in place."""
         s = self.state
-        self._time = np.array([s.time])
-        self._step = np.array([s.step], np.int64)
-        return _dem._SysView(s, s.force, s.torque, s.wall_force, self._time, self._step)
+        arrays = tuple(getattr(s, k) for k in self._VIEWED)
+        cached = getattr(self, "_cached", None)
+        if cached is None or any(a is not b for a, b in zip(arrays, cached[0])):
+            self._time = np.array([s.time])
+            self._step = np.array([s.step], np.int64)
+            self._cached = (arrays, _dem._SysView(s, s.force, s.torque, s.wall_force, self._time, self._step))
+        self._time[0] = s.time
+        self._step[0] = s.step
+        return self._cached[1]
 
     @property
     def n_builds(self) -> int:

@@ -132,7 +132,8 @@ def prepare(params: SceneParams, protocol: PreparationProtocol = PreparationProt
 class FailureCriterion:
     """When loading counts as failed: the kinetic energy exceeds ``ke_factor``
     times its baseline (the median over the preceding ``baseline_window``,
-    ending ``baseline_gap`` before now, never below ``ke_floor``), and within
+    ending ``baseline_gap`` before now and refreshed every ``baseline_gap``,
+    never below ``ke_floor``), and within
     ``confirm_window`` after that crossing the deviatoric strain (Eq. 33)
     moves by more than ``strain_jump``. The failure time is the crossing."""
 
@@ -229,6 +230,8 @@ class _FailureDetector:
         self.ngap = ngap
         self.candidate = None  # (time, strain) at the crossing
         self.failure_time = None
+        self._base = None
+        self._since_base = 0
 
     def update(self, t: float, ke: float, eps_d: float) -> bool:
         c = self.crit
@@ -241,11 +244,14 @@ class _FailureDetector:
                 return True
             if t - tc > c.confirm_window:
                 self.candidate = None
-        hist = list(self.history)[:-self.ngap] if len(self.history) > self.ngap else []
-        if self.candidate is None and len(hist) >= 2:
-            base = max(float(np.median(hist)), c.ke_floor)
-            if ke > c.ke_factor * base:
-                self.candidate = (t, eps_d)
+        # the baseline moves slowly: refresh its median once per baseline gap
+        self._since_base += 1
+        if (self._base is None or self._since_base >= self.ngap) and len(self.history) > self.ngap + 1:
+            hist = list(self.history)[:-self.ngap]
+            self._base = max(float(np.median(hist)), c.ke_floor)
+            self._since_base = 0
+        if self.candidate is None and self._base is not None and ke > c.ke_factor * self._base:
+            self.candidate = (t, eps_d)
         self.history.append(ke)
         return False
 
