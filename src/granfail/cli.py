@@ -215,6 +215,53 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_resume(args) -> int:
+    """Continue the loading of a run (complete or a .part left by a kill) from
+    one of its snapshots; the continuation is bitwise the original trajectory."""
+    from .protocols import FailureCriterion, LoadingProtocol, load
+    from .recording import RunFile, RunFileError, RunWriter
+
+    try:
+        rf = RunFile(args.run)
+    except RunFileError as e:
+        raise CLIError(str(e)) from None
+    with rf:
+        info = rf.snapshot_info()
+        if not info:
+            raise CLIError(f"{args.run}: the run has no snapshot to resume from")
+        names = [n for n, *_ in info]
+        name = names[-1] if args.snapshot == "latest" else args.snapshot
+        if name not in names:
+            raise CLIError(f"--snapshot {name}: not in {args.run} (has {', '.join(names)})")
+        params = rf.params
+        attrs = rf.attrs
+        lp = json.loads(attrs["loading"])
+        lp["failure"] = FailureCriterion(**lp.get("failure", {}))
+        proto = LoadingProtocol(**lp)
+        state = rf.snapshot(name)
+        t_start = rf.t_start
+        ref_box = tuple(attrs["reference_box"])
+    _check_out_dir(args.out, args.overwrite)
+    writer = RunWriter(os.path.join(args.out, "run.h5"), params)
+    ok = False
+    try:
+        writer.set_attrs(preparation=json.loads(attrs.get("preparation", "{}")), loading=proto.to_dict(),
+                         resumed_from=f"{os.path.abspath(args.run)}:{name}")
+        writer.set_reference(t_start, ref_box)
+        result = load(state, params, proto, recorder=writer, t_start=t_start)
+        ok = True
+    finally:
+        writer.close(complete=ok)
+    summary = {"n": params.n, "seed": params.seed, "resumed_from": f"{args.run}:{name}",
+               "failure_detected": result.failure_detected, "failure_time": result.failure_time,
+               "R_failure": result.failure_R, "stopped_because": result.stopped_because,
+               "events": len(result.events), "steps": result.steps, "wall_time": result.wall_time,
+               "run_file": "run.h5"}
+    _write_json_atomic(os.path.join(args.out, "summary.json"), summary)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
 def cmd_bench(args) -> int:
     if args.what == "dem":
         from .bench_dem import main as bench_main
@@ -246,6 +293,14 @@ def build_parser():
     r.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.set_defaults(func=cmd_run)
+
+    rs = sub.add_parser("resume", help="continue a run's loading from one of its snapshots",
+                        description=cmd_resume.__doc__)
+    rs.add_argument("run", help="run file (run.h5, or run.h5.part of an interrupted run)")
+    rs.add_argument("--snapshot", default="latest", help="snapshot name (see the run file), default latest")
+    rs.add_argument("--out", required=True, help="output folder of the continuation")
+    rs.add_argument("--overwrite", action="store_true")
+    rs.set_defaults(func=cmd_resume)
 
     try:
         from . import analyze

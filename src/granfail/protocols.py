@@ -204,7 +204,9 @@ def loading_kernel_params(params: SceneParams, protocol: LoadingProtocol, t_star
 @dataclass
 class LoadResult:
     """What :func:`load` returns: the final state, the series, the events and
-    the failure (``failure_time`` is loading time, None if none detected)."""
+    the failure (``failure_time`` is loading time, None if none detected).
+    ``snapshots`` lists (label, time, State): the States themselves when the
+    run had no recorder, None when they went to the run file."""
 
     state: State
     series: dict
@@ -296,10 +298,16 @@ def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingP
             recorder.append_series(obs)
         return obs
 
-    def snapshot(label):
-        snapshots.append((label, state.time))
+    def keep(label, st):
+        # on disk with a recorder; in memory (the result's snapshots) without
         if recorder is not None:
-            recorder.write_snapshot(state, label, t_start=t0)
+            recorder.write_snapshot(st, label, t_start=t0)
+            snapshots.append((label, st.time, None))
+        else:
+            snapshots.append((label, st.time, st.copy()))
+
+    def snapshot(label):
+        keep(label, state)
 
     if state.step == step0:
         sample()
@@ -332,9 +340,7 @@ def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingP
                 why = "failure detected, t_max reached"
             for s in ring:  # the states just before failure, for the stiffness analysis
                 if s.time - t0 <= tf + 1e-12:
-                    snapshots.append(("pre_failure", s.time))
-                    if recorder is not None:
-                        recorder.write_snapshot(s, "pre_failure", t_start=t0)
+                    keep("pre_failure", s)
         if progress is not None:
             progress(state.time - t0)
     snapshot("final")
