@@ -249,12 +249,15 @@ double gf_wall_applied_force(const gf_params *p, int w, double t) {
 
 static inline int sliding_status(double ft) { return ft > 0.0 ? GF_SLIDING_POS : GF_SLIDING_NEG; }
 
-int gf_forces(gf_nlist *nl, const gf_sys *s, const gf_params *p) {
+/* One body for every mode; the dispatcher below instantiates it with the
+   mode as a compile-time constant so the hot stepping path carries no
+   branches for the frozen-status (finite-difference) and frictionless modes. */
+static inline __attribute__((always_inline)) int forces_impl(gf_nlist *nl, const gf_sys *s, const gf_params *p,
+                                                              const int freeze, const int friction) {
     const int n = s->n;
     const double *x = s->pos, *v = s->vel, *r = s->radius, *om = s->omega;
     double *f = s->force, *tq = s->torque;
     const double kn = p->kn, kt = p->kt, gn = p->gamma_n, gt = p->gamma_t, mu = p->mu, dt = p->dt;
-    const int friction = p->friction, freeze = p->freeze_status;
     const int rec = p->record_events && !freeze;
     const int64_t step = *s->step;
     const double time = *s->time;
@@ -369,6 +372,12 @@ int gf_forces(gf_nlist *nl, const gf_sys *s, const gf_params *p) {
         }
     }
     return 0;
+}
+
+int gf_forces(gf_nlist *nl, const gf_sys *s, const gf_params *p) {
+    if (p->freeze_status) return forces_impl(nl, s, p, 1, 1);
+    if (p->friction) return forces_impl(nl, s, p, 0, 1);
+    return forces_impl(nl, s, p, 0, 0);
 }
 
 static inline void kick(gf_sys *s, const double *inv_m, const double *inv_I, double h) {

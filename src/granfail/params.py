@@ -141,7 +141,7 @@ class SceneParams:
 
     @property
     def neighbour_skin(self) -> float:
-        return self.skin if self.skin is not None else 0.3 * self.r_min
+        return self.skin if self.skin is not None else 0.1 * self.r_min
 
     def replace(self, **changes) -> "SceneParams":
         return dataclasses.replace(self, **changes)
