@@ -3,9 +3,11 @@
 The finite-difference tests are the reference for everything else: k_tot must
 be the central-difference Jacobian -df/du of granfail.kernel.incremental_forces
 (frozen statuses, no damping), and k must be -c(x0) dF/du. Measured
-agreement on these packings: 3e-11 (N = 16) and 8e-11 (N = 64) relative to
-max|k| for both k and k_tot, and ~1e-7 for k_geo relative to max|k_geo|;
-asserted: 1e-6 for k and k_tot, 1e-5 for k_geo on its own.
+agreement (max |error| / max |k|, central step h = min(1e-6, overlap_min / 10)):
+3e-11 (N = 16, forced statuses), 6e-10 (N = 64, forced; h = 1.4e-7 because of a
+small overlap), 2e-10 (N = 64 loaded, the DEM's own sliding contacts); k_geo
+alone, relative to max |k_geo| (~8e-4 max |k|): 1e-8 or better. Asserted: 1e-6
+for k and k_tot, 1e-5 for k_geo on its own.
 """
 from functools import lru_cache
 
@@ -16,7 +18,7 @@ import scipy.sparse as sp
 from granfail.contacts import FRICTIONLESS, SLIDING_NEG, SLIDING_POS, STICKING, ContactNetwork, contact_network
 from granfail.kernel import incremental_forces
 from granfail.params import SceneParams
-from granfail.protocols import prepare
+from granfail.protocols import LoadingProtocol, load, prepare
 from granfail.stiffness import (NoContactsError, assemble, assemble_coo, configuration_matrix,
                                 contact_stiffness_matrix, dof_map, equilibrium_matrix, hyperstaticity,
                                 row_ownership)
@@ -118,6 +120,21 @@ def test_k_and_k_tot_match_finite_differences_of_the_dem(n, seed):
     assert np.abs(J - k.toarray()).max() / scale > 100 * FD_TOL
     # and sliding makes k nonsymmetric
     assert np.abs((k - k.T)).max() > 1e-3 * scale
+
+
+def test_k_tot_matches_fd_on_a_loaded_dem_state_with_its_own_sliding_contacts():
+    # no statuses forced: vertical loading of N = 64 makes the DEM itself slide a few contacts
+    params, state = _prepared(64, 3)
+    state = state.copy()
+    load(state, params, LoadingProtocol(t_max=30.0, stop_at_failure=False, record_events=False))
+    law = params.contact
+    _static_forces(state, law)
+    assert np.count_nonzero((state.contact_status == SLIDING_POS) | (state.contact_status == SLIDING_NEG)) > 0
+    net = contact_network(state)
+    dofs = dof_map(net, remove_rattlers=False)
+    k, kg = assemble_coo(net, law, dofs)
+    J, _ = fd_jacobians(state, law, _fd_step(state, law))
+    assert np.abs(J - (k + kg).toarray()).max() < FD_TOL * np.abs(k).max()
 
 
 def test_k_is_c_ks_ct_and_sliding_blocks():

@@ -302,11 +302,8 @@ def build_parser():
     rs.add_argument("--overwrite", action="store_true")
     rs.set_defaults(func=cmd_resume)
 
-    try:
-        from . import analyze
-        analyze.register(sub)
-    except ImportError:
-        pass
+    from . import analyze
+    analyze.register(sub)
 
     b = sub.add_parser("bench", help="benchmarks: dem (stepping speed) or svd (singular triplets)")
     b.add_argument("what", choices=["dem", "svd"])

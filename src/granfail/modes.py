@@ -27,12 +27,11 @@ values of its translational and wall rows). Counts come from singular
 values of these projections, never from inspecting single vectors.
 
 Pseudoinverse velocities (Eq. 19, Appendix A): ``v_th = k~ f_ext_dot`` is
-the minimum-norm least-squares solution of ``k v = f_ext_dot``, computed by
-LSQR (PETSc KSPLSQR on any communicator, scipy's lsqr in serial) started
-from zero, with the known right null vectors projected out of the result
-(LSQR's iterates lie in range(k^T) in exact arithmetic; rounding lets a
-little of the null space in). At small N this equals
-``numpy.linalg.pinv(k) @ f_ext_dot``.
+the minimum-norm least-squares solution of ``k v = f_ext_dot``. Without a
+dense SVD it comes from one sparse LU of k bordered by its right and left
+null bases (see :func:`pinv_velocities`), or from LSQR started from zero
+with the right null vectors projected out of the result. At small N both
+equal ``numpy.linalg.pinv(k) @ f_ext_dot``.
 
 Sign convention: the walls are pushed inward, so the external force rate on
 the TOP wall coordinate is ``-eps`` and on the BOTTOM one ``+eps``; with
@@ -42,7 +41,7 @@ satisfies ``f_ext_dot = k v`` (Eq. 17).
 from __future__ import annotations
 
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -94,6 +93,28 @@ def _as_columns(vectors, n: int) -> np.ndarray:
     return V
 
 
+def _trivial_parts(net: ContactNetwork, dofs: DofMap) -> tuple[np.ndarray, np.ndarray]:
+    """The two unit translations, (dofs.size, 2), and the DOF indices of the free spins."""
+    n = dofs.size
+    ng = dofs.n_grains
+    wslot = dofs.wall_slot
+    trans = np.zeros((n, 2))
+    for axis, walls in ((0, (LEFT, RIGHT)), (1, (BOTTOM, TOP))):
+        trans[3 * np.arange(ng) + axis, axis] = 1.0
+        for w in walls:
+            if wslot[w] >= 0:
+                trans[wslot[w], axis] = 1.0
+    trans /= np.linalg.norm(trans, axis=0)
+    slot = dofs.grain_slot
+    pi = np.asarray(net.i, np.int64)[dofs.pairs]
+    pj = np.asarray(net.j, np.int64)[dofs.pairs]
+    resisting = ~is_sliding(np.asarray(net.status)[dofs.pairs])
+    held = np.zeros(ng, bool)
+    held[slot[pi[resisting]]] = True
+    held[slot[pj[resisting]]] = True
+    return trans, 3 * np.flatnonzero(~held) + 2
+
+
 def trivial_motions(net: ContactNetwork, dofs: DofMap) -> np.ndarray:
     """Orthonormal basis of the motions free by construction, (dofs.size, 2 + n_free_spins).
 
@@ -102,29 +123,10 @@ def trivial_motions(net: ContactNetwork, dofs: DofMap) -> np.ndarray:
     grain contacts are all sliding or frictionless (or that touches only
     walls).
     """
-    n = dofs.size
-    ng = dofs.n_grains
-    wslot = dofs.wall_slot
-    cols = []
-    for axis, walls in ((0, (LEFT, RIGHT)), (1, (BOTTOM, TOP))):
-        t = np.zeros(n)
-        t[3 * np.arange(ng) + axis] = 1.0
-        for w in walls:
-            if wslot[w] >= 0:
-                t[wslot[w]] = 1.0
-        cols.append(t / np.linalg.norm(t))
-    slot = dofs.grain_slot
-    pi = np.asarray(net.i, np.int64)[dofs.pairs]
-    pj = np.asarray(net.j, np.int64)[dofs.pairs]
-    resisting = ~is_sliding(np.asarray(net.status)[dofs.pairs])
-    held = np.zeros(ng, bool)
-    held[slot[pi[resisting]]] = True
-    held[slot[pj[resisting]]] = True
-    for a in np.flatnonzero(~held):
-        e = np.zeros(n)
-        e[3 * a + 2] = 1.0
-        cols.append(e)
-    return np.column_stack(cols)
+    trans, spins = _trivial_parts(net, dofs)
+    e = np.zeros((dofs.size, spins.size))
+    e[spins, np.arange(spins.size)] = 1.0
+    return np.column_stack([trans, e])
 
 
 @dataclass
@@ -168,7 +170,9 @@ def _split(Q: np.ndarray, residual_rows: np.ndarray, tol: float):
     d = Q.shape[1]
     if d == 0:
         return Q, Q, np.zeros(0)
-    _, s, wt = np.linalg.svd(residual_rows, full_matrices=True)
+    # the small d x d triangle has the same singular values and right vectors
+    r = np.linalg.qr(residual_rows, mode="r") if residual_rows.shape[0] > d else residual_rows
+    _, s, wt = np.linalg.svd(r, full_matrices=True)
     sines = np.zeros(d)
     sines[:s.size] = s  # missing singular values (fewer rows than d) are zeros
     order = np.argsort(sines, kind="stable")
@@ -185,8 +189,11 @@ def classify_null_modes(null_vectors, net: ContactNetwork, dofs: DofMap, angle_t
     on the DOFs of ``dofs`` (e.g. ``SpectrumResult.right[:, :null_dim]``).
     """
     Q = _orthonormal(_as_columns(null_vectors, dofs.size))
-    T = trivial_motions(net, dofs)
-    outside_trivial = Q - T @ (T.T @ Q)
+    trans, spins = _trivial_parts(net, dofs)
+    # projection onto the trivial span: spins are unit vectors on their own
+    # coordinates, orthogonal to the translations
+    outside_trivial = Q - trans @ (trans.T @ Q)
+    outside_trivial[spins] = 0.0
     triv, rest, s_triv = _split(Q, outside_trivial, angle_tol)
     rot_rows = np.zeros(dofs.size, bool)
     rot_rows[dofs.rotational()] = True
@@ -246,51 +253,171 @@ def _deflate(v: np.ndarray, Z: np.ndarray) -> np.ndarray:
     return v - Z @ (Z.T @ v) if Z.shape[1] else v
 
 
-def pinv_velocities(k, fdot: np.ndarray, null_vectors=None, comm=None, rtol: float = 1e-12,
-                    max_it: int | None = None, options_prefix: str = "granfail_lsqr_") -> PinvResult:
+def pinv_velocities(k, fdot: np.ndarray, null_vectors=None, left_null_vectors=None, comm=None,
+                    method: str = "auto", rtol: float = 1e-12, max_it: int | None = None,
+                    residual_rtol: float = 1e-8) -> PinvResult:
     """Minimum-norm least-squares solution of ``k v = fdot`` (Eq. 19).
 
-    ``k``: a PETSc Mat (solved with KSPLSQR on its communicator; options
-    under ``-granfail_lsqr_``, e.g. ``-granfail_lsqr_ksp_monitor``) or a
-    scipy sparse matrix / numpy array (scipy lsqr). ``null_vectors``: right
-    null vectors of k, projected out of the result. Returns the replicated
-    solution; raises :class:`PinvError` if LSQR did not converge.
+    ``k``: a :class:`~granfail.stiffness.Stiffness` (its mechanical k), a
+    PETSc Mat, or a scipy sparse matrix / numpy array. ``null_vectors`` and
+    ``left_null_vectors``: orthonormalisable bases Z of the right and Y of
+    the left null space of k (``SpectrumResult.right``/``left`` restricted
+    to the null dimension).
+
+    Methods:
+
+    ``bordered`` (the default when both Z and Y are given): one sparse LU
+    (MUMPS through PETSc on ``comm``, SuperLU in scipy without PETSc) of
+    ``[[k, Y], [Z^T, 0]]``, which is nonsingular when Z and Y span the
+    null spaces. Its solution ``[v, lam]`` has ``lam = Y^T f``,
+    ``k v = f - Y Y^T f`` (the part of f in range(k)) and ``Z^T v = 0``:
+    v is exactly the pseudoinverse solution. Options: ``-granfail_pinv_*``.
+
+    ``lsqr``: LSQR from zero (PETSc KSPLSQR, ``-granfail_lsqr_*``; scipy's
+    lsqr for scipy input), Z projected out of the result. Needs no left
+    vectors but its iteration count grows with sigma_max / sigma_min
+    (~37000 iterations at N = 4096, where sigma_min ~ 1e-7 sigma_max).
+
+    Either way the answer is checked: ``|k v - P f| / |f| <= residual_rtol``
+    with P the projector on range(k) as seen by the method; otherwise
+    :class:`PinvError` is raised. The returned vector is replicated.
     """
     t0 = _time.perf_counter()
     fdot = np.asarray(fdot, float)
     n = fdot.shape[0]
     Z = _orthonormal(_as_columns(null_vectors, n)) if null_vectors is not None else np.zeros((n, 0))
+    Y = _orthonormal(_as_columns(left_null_vectors, n)) if left_null_vectors is not None else None
+    if method not in ("auto", "bordered", "lsqr"):
+        raise ValueError(f"method={method!r}: choose auto, bordered or lsqr")
+    if method == "auto":
+        method = "bordered" if (Y is not None and null_vectors is not None) else "lsqr"
+    if method == "bordered" and (Y is None or Y.shape[1] != Z.shape[1]):
+        raise ValueError("the bordered solve needs right and left null bases of the same dimension "
+                         f"(got {Z.shape[1]} and {None if Y is None else Y.shape[1]})")
+    csr, mat = None, None
+    if isinstance(k, Stiffness):
+        csr, mat = k.k_csr, k.k
+        comm = comm if comm is not None else mat.getComm()
+    elif hasattr(k, "getSize"):
+        mat = k
+        comm = comm if comm is not None else mat.getComm()
+    else:
+        csr = sp.csr_matrix(k) if not sp.issparse(k) else k.tocsr()
+    shape = csr.shape if csr is not None else tuple(mat.getSize())
+    if shape != (n, n):
+        raise ValueError(f"k is {shape}, f_ext_dot has {n} entries")
     fnorm = float(np.linalg.norm(fdot))
     if fnorm == 0.0:
         return PinvResult(v=np.zeros(n), method="trivial (f = 0)", iterations=0, residual=0.0,
                           normal_residual=0.0, converged=True, wall_time=_time.perf_counter() - t0)
-    max_it = max_it if max_it is not None else max(20 * n, 2000)
-    if hasattr(k, "getSize"):
-        v, its, converged, method = _lsqr_petsc(k, fdot, rtol, max_it, options_prefix)
-        apply = lambda x: _petsc_apply(k, x)  # noqa: E731
-        apply_t = lambda x: _petsc_apply(k, x, transpose=True)  # noqa: E731
+    if csr is not None:
+        apply, apply_t = (lambda x: csr @ x), (lambda x: csr.T @ x)
     else:
-        A = sp.csr_matrix(k) if not sp.issparse(k) else k.tocsr()
-        if A.shape != (n, n):
-            raise ValueError(f"k is {A.shape}, f_ext_dot has {n} entries")
-        out = spla.lsqr(A, fdot, atol=rtol, btol=rtol, conlim=1e20, iter_lim=max_it)
-        v, istop, its = out[0], out[1], int(out[2])
-        converged = istop in (1, 2, 4, 5) and istop != 7 and its < max_it
-        method = f"scipy.sparse.linalg.lsqr (istop={istop})"
-        apply, apply_t = (lambda x: A @ x), (lambda x: A.T @ x)
+        apply = lambda x: _petsc_apply(mat, x)  # noqa: E731
+        apply_t = lambda x: _petsc_apply(mat, x, transpose=True)  # noqa: E731
+    target = fdot
+    if method == "bordered":
+        if csr is None:
+            raise ValueError("the bordered solve needs k as a Stiffness or a scipy matrix (its CSR)")
+        v, its, converged, how = _bordered_solve(csr, fdot, Z, Y, comm)
+        target = fdot - Y @ (Y.T @ fdot)
+        hint = "(are the null bases complete? check the null dimension; -granfail_pinv_ksp_view shows the solver)"
+    else:
+        max_it = max_it if max_it is not None else max(20 * n, 2000)
+        if mat is not None:
+            v, its, converged, how = _lsqr_petsc(mat, fdot, rtol, max_it, "granfail_lsqr_")
+        else:
+            out = spla.lsqr(csr, fdot, atol=rtol, btol=rtol, conlim=1e20, iter_lim=max_it)
+            v, istop, its = out[0], out[1], int(out[2])
+            converged = istop in (1, 2, 4, 5) and its < max_it
+            how = f"scipy.sparse.linalg.lsqr (istop={istop})"
+        hint = "(raise -granfail_lsqr_ksp_max_it, or check with -granfail_lsqr_ksp_monitor)"
     v = _deflate(v, Z)
     r = apply(v) - fdot
     rn = float(np.linalg.norm(r))
     atr = float(np.linalg.norm(apply_t(r)))
     knorm = max(float(np.linalg.norm(apply_t(fdot))) / fnorm, 1e-300)  # a lower estimate of |k|
     normal = atr / (knorm * rn) if rn > 0 else 0.0
-    res = PinvResult(v=v, method=method, iterations=its, residual=rn / fnorm, normal_residual=normal,
+    res = PinvResult(v=v, method=how, iterations=its, residual=rn / fnorm, normal_residual=normal,
                      converged=bool(converged), wall_time=_time.perf_counter() - t0)
+    off = float(np.linalg.norm(apply(v) - target)) / fnorm
+    if method == "bordered" and off > residual_rtol:
+        res.converged = False
     if not res.converged:
-        raise PinvError(f"LSQR for v_th did not converge in {its} iterations ({method}); "
-                        f"residual |k v - f|/|f| = {res.residual:.2e} "
-                        f"(raise -{options_prefix}ksp_max_it, or check with -{options_prefix}ksp_monitor)")
+        raise PinvError(f"the {method} solve for v_th did not converge ({how}, {its} iterations): "
+                        f"|k v - f|/|f| = {res.residual:.2e}, distance from the range part {off:.2e} {hint}")
     return res
+
+
+_PINV_DEFAULTS = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+
+
+#: a pivot of the bordered LU below this times max|B| means the bordered
+#: matrix is singular, i.e. the null bases given were incomplete. Legitimate
+#: small singular values of DEM stiffness matrices are ~1e-7 sigma_max and
+#: above (N <= 65536, see granfail.spectrum), rounding-level ones ~1e-16.
+BORDER_PIVOT_RTOL = 1e-12
+
+
+def _bordered_solve(k: sp.csr_matrix, f: np.ndarray, Z: np.ndarray, Y: np.ndarray, comm):
+    """Solve [[k, Y], [Z^T, 0]] [v; lam] = [f; 0]; returns (v, 1, ok, description).
+
+    A singular bordered matrix (null bases incomplete) raises PinvError: its
+    LU would still return a solution of the consistent system, with an
+    arbitrary component along the missing null vector.
+    """
+    n, d = k.shape[0], Z.shape[1]
+    B = sp.bmat([[k, sp.csr_matrix(Y)], [sp.csr_matrix(Z.T), None]], format="csr")
+    rhs = np.concatenate([f, np.zeros(d)])
+    bmax = float(abs(B).max())
+    singular = ("the bordered matrix [[k, Y], [Z^T, 0]] is singular: the null bases given ({} vectors) do not "
+                "span the null space of k (is the null dimension right?)")
+    if comm is None:
+        lu = spla.splu(B.tocsc())
+        if np.abs(lu.U.diagonal()).min() <= BORDER_PIVOT_RTOL * bmax:
+            raise PinvError(singular.format(d))
+        x = lu.solve(rhs)
+        return x[:n], 1, bool(np.all(np.isfinite(x))), f"bordered LU (scipy SuperLU), border {d}"
+    from . import _petsc
+    from .stiffness import csr_to_petsc
+    PETSc = _petsc.PETSc
+    opts = _petsc.SolverOptions("granfail_pinv_", _PINV_DEFAULTS)
+    A = csr_to_petsc(B, comm)
+    x, b = A.createVecs()
+    r0, r1 = b.getOwnershipRange()
+    b.setArray(rhs[r0:r1])
+    ksp = PETSc.KSP().create(comm=A.getComm())
+    try:
+        with opts.inserted():
+            ksp.setOptionsPrefix("granfail_pinv_")
+            ksp.setOperators(A)
+            ksp.setFromOptions()
+            pc = ksp.getPC()
+            checked = pc.getType() == "lu" and pc.getFactorSolverType() == "mumps"
+            if checked:
+                # MUMPS null-pivot detection, relative to the norm of the matrix
+                pc.setFactorSetUpSolverType()
+                F = pc.getFactorMatrix()
+                F.setMumpsIcntl(24, 1)
+                F.setMumpsCntl(3, BORDER_PIVOT_RTOL)
+            ksp.setUp()
+            if checked and pc.getFactorMatrix().getMumpsInfog(28) > 0:
+                raise PinvError(singular.format(d))
+            ksp.solve(b, x)
+        reason = ksp.getConvergedReason()
+        how = (f"bordered LU, border {d} (PETSc KSP {ksp.getType()}, PC {pc.getType()} "
+               f"{pc.getFactorSolverType() if pc.getType() in ('lu', 'cholesky') else ''}; reason {reason}"
+               + ("" if checked else "; no singularity check: not MUMPS LU") + ")")
+        xs = _gather(x)
+    except PETSc.Error as e:
+        raise PinvError(f"the bordered LU for v_th failed: {e}") from e
+    finally:
+        ksp.destroy()
+        x.destroy()
+        b.destroy()
+        A.destroy()
+    opts.warn_unused()
+    return xs[:n], 1, reason > 0 and bool(np.all(np.isfinite(xs))), how
 
 
 def _petsc_apply(A, x: np.ndarray, transpose: bool = False) -> np.ndarray:
@@ -322,6 +449,7 @@ _LSQR_DEFAULTS = {"ksp_type": "lsqr", "pc_type": "none", "ksp_atol": 0.0}
 
 
 def _lsqr_petsc(A, f: np.ndarray, rtol: float, max_it: int, prefix: str):
+    """KSPLSQR from x = 0 on A's communicator; returns (x, iterations, converged, description)."""
     from . import _petsc
     PETSc = _petsc.PETSc
     opts = _petsc.SolverOptions(prefix, {**_LSQR_DEFAULTS, "ksp_rtol": rtol, "ksp_max_it": max_it})

@@ -293,10 +293,14 @@ def contact_stiffness_matrix(net: ContactNetwork, law, dofs: DofMap) -> sp.csr_m
     """K S of Eq. 16 as a block-diagonal (2M, 2M) matrix, column order of c."""
     g = _geometry(net, dofs)
     mw = g.wg.shape[0]
-    blocks = list(_ks_blocks(g.status, law)) + [np.array([[law.kn, 0.0], [0.0, 0.0]])] * mw
-    if not blocks:
-        return sp.csr_matrix((0, 0))
-    return sp.block_diag(blocks, format="csr")
+    wall = np.zeros((mw, 2, 2))
+    wall[:, 0, 0] = law.kn
+    blocks = np.concatenate([_ks_blocks(g.status, law), wall])
+    m = blocks.shape[0]
+    base = 2 * np.arange(m)[:, None, None]
+    rows = np.broadcast_to(base + np.arange(2)[None, :, None], (m, 2, 2))
+    cols = np.broadcast_to(base + np.arange(2)[None, None, :], (m, 2, 2))
+    return sp.csr_matrix((blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(2 * m, 2 * m))
 
 
 def _blocks(net: ContactNetwork, law, dofs: DofMap, geometric: bool = True):
@@ -305,7 +309,7 @@ def _blocks(net: ContactNetwork, law, dofs: DofMap, geometric: bool = True):
     mg = g.gi.shape[0]
     cols = _pair_columns(g)                                    # (Mg, 6, 2)
     ks = _ks_blocks(g.status, law)                            # (Mg, 2, 2)
-    kb = np.einsum("mak,mkl,mbl->mab", cols, ks, cols)        # c K S c^T per contact
+    kb = (cols @ ks) @ cols.transpose(0, 2, 1)               # c K S c^T per contact
     pd = _pair_dofs(g)
     prow = np.repeat(pd[:, :, None], 6, axis=2)
     pcol = np.repeat(pd[:, None, :], 6, axis=1)
@@ -354,7 +358,7 @@ def assemble_coo(net: ContactNetwork, law, dofs: DofMap | None = None,
         kg.sum_duplicates()
         kg.sort_indices()
         if not (np.array_equal(k.indptr, kg.indptr) and np.array_equal(k.indices, kg.indices)):
-            raise AssertionError("k and k_geo patterns differ")  # scipy changed its COO->CSR rules
+            raise RuntimeError("k and k_geo came out with different sparsity patterns")
     return k, kg
 
 
@@ -501,7 +505,9 @@ def hyperstaticity(net: ContactNetwork, dofs: DofMap | None = None, law=None,
     independent contact forces to F: ``(1, s mu)`` for a sliding contact),
     from a dense SVD with rank threshold ``rtol * sigma_max``. The two
     differ by the mechanisms beyond the two translations (NOTES point 5):
-    ``extra_mechanisms = H_numeric - H``.
+    ``extra_mechanisms = H_numeric - H``. ``law`` supplies mu (default: the
+    paper's 0.25); above ``max_dense`` DOFs or forces the numerical part is
+    skipped and reported as None.
     """
     if dofs is None:
         dofs = dof_map(net)

@@ -1,0 +1,290 @@
+"""`granfail analyze` (granfail.analyze) on run files, serial and under mpirun -n 2."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+import granfail as gf
+from granfail.cli import main
+from granfail.protocols import LoadingProtocol
+from granfail.recording import RunFile, RunWriter
+from granfail.scene import initial_state
+
+LOAD = LoadingProtocol(t_max=40.0, snapshot_interval=10.0, stop_at_failure=False)
+
+
+def _make_run(path, n, seed=3):
+    scene = gf.Scene(n=n, seed=seed)
+    scene.prepare()
+    scene.load(LOAD, out=str(path))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def run16(tmp_path_factory):
+    return _make_run(tmp_path_factory.mktemp("a16") / "run.h5", 16)
+
+
+@pytest.fixture(scope="module")
+def run64(tmp_path_factory):
+    return _make_run(tmp_path_factory.mktemp("a64") / "run.h5", 64)
+
+
+@pytest.fixture(autouse=True)
+def clean_options():
+    """The CLI puts -granfail_* options into the process-wide PETSc database; a test
+    must not leave them to the next one."""
+    yield
+    from granfail import _petsc
+    if _petsc.initialized():
+        opts = _petsc.PETSc.Options()
+        for name in list(opts.getAll()):
+            if name.startswith("granfail_"):
+                opts.delValue(name)
+
+
+def _analyze_json(capsys, *args):
+    code = main(["analyze", *args, "--json"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    return json.loads(out)
+
+
+def _fail(capsys, *args):
+    code = main(["analyze", *args])
+    out, err = capsys.readouterr()
+    assert code == 2
+    assert out == ""
+    return err
+
+
+def test_dense_report_has_the_required_fields(run16, capsys):
+    rep = _analyze_json(capsys, run16, "--at", "35", "--dense")
+    c = rep["counts"]
+    assert c["dofs"] == 3 * (16 - c["rattlers"]) + 4 and c["nnz"] > c["dofs"]
+    assert rep["snapshot_time"] <= 35.0 and rep["snapshot_time"] == pytest.approx(30.0, abs=0.1)
+    for name in ("k", "k_tot"):
+        e = rep[name]
+        assert len(e["sigma"]) >= 10 and e["sigma"] == sorted(e["sigma"])
+        assert e["null_dim"] == 2 and e["null_classes"]["trivial"] == 2 and e["converged"]
+        assert "LAPACK" in e["solver"] and e["relative_residual"] < 1e-12
+    h = rep["hyperstaticity"]
+    assert h["H"] == h["H_numeric"]
+    m = rep["measures"]
+    assert m["delta"] < 0.05 and m["vkv_over_vv"] > 0 and m["vthkvth_over_vthvth"] > 0
+    assert rep["v_th"]["residual"] < 1e-10 and rep["wall_time"] > 0
+
+
+def test_text_output_names_every_quantity(run16, capsys):
+    assert main(["analyze", run16, "--at", "35", "--dense"]) == 0
+    out = capsys.readouterr().out
+    for word in ("dofs:", "nnz:", "rattlers:", "sigma", "null dim", "trivial", "rotational", "nontrivial",
+                 "H (Eqs. 12-14)", "H numeric", "vkv/vv", "v_th k v_th / v_th v_th", "Delta", "solver",
+                 "converged", "residual", "wall time"):
+        assert word in out, word
+
+
+def test_slepc_agrees_with_lapack(run64, capsys):
+    dense = _analyze_json(capsys, run64, "--at", "25", "--dense")
+    sparse = _analyze_json(capsys, run64, "--at", "25")
+    for name in ("k", "k_tot"):
+        d, s = dense[name], sparse[name]
+        assert s["null_dim"] == d["null_dim"] and s["null_classes"] == d["null_classes"]
+        nd = d["null_dim"]
+        np.testing.assert_allclose(s["sigma"][nd:10], d["sigma"][nd:10], rtol=1e-8)
+    assert sparse["v_th"]["converged"] and "bordered LU" in sparse["v_th"]["method"]
+    for key in ("vkv_over_vv", "vthkvth_over_vthvth", "delta", "k_macro"):
+        assert sparse["measures"][key] == pytest.approx(dense["measures"][key], rel=1e-8)
+
+
+def test_export_writes_k_in_petsc_binary(run16, tmp_path, capsys):
+    path = tmp_path / "k.petsc"
+    rep = _analyze_json(capsys, run16, "--at", "35", "--dense", "--export", str(path))
+    assert rep["exported"] == str(path) and path.exists()
+    assert not [p for p in os.listdir(tmp_path) if ".part" in p]
+    from granfail import _petsc
+    from granfail.contacts import contact_network
+    from granfail.stiffness import assemble_coo
+    PETSc = _petsc.PETSc
+    viewer = PETSc.Viewer().createBinary(str(path), mode=PETSc.Viewer.Mode.READ, comm=PETSc.COMM_SELF)
+    mat = PETSc.Mat().load(viewer)
+    with RunFile(run16) as rf:
+        state = rf.snapshot_at(35.0)
+        law = rf.params.contact
+    k, _ = assemble_coo(contact_network(state), law)
+    ai, aj, av = mat.getValuesCSR()
+    assert np.array_equal(ai, k.indptr) and np.array_equal(aj, k.indices) and np.array_equal(av, k.data)
+    mat.destroy()
+    viewer.destroy()
+
+
+def test_trigger_uses_the_recorded_failure_time(tmp_path, capsys):
+    # a run whose file records a failure at loading time 25: --at trigger analyses the
+    # last snapshot before it
+    params = gf.SceneParams(n=16, seed=3)
+    state, _ = gf.prepare(params)
+    path = tmp_path / "run.h5"
+
+    class _Failure:
+        failure_detected, failure_time, failure_R, stopped_because = True, 25.0, 0.1, "test"
+
+    with RunWriter(str(path), params) as w:
+        w.set_attrs(loading=LOAD.to_dict())
+        w.set_reference(state.time, state.box_lengths())
+        gf.load(state, params, LoadingProtocol(t_max=30.0, snapshot_interval=10.0, stop_at_failure=False),
+                recorder=w)
+        w.write_failure(_Failure())
+    rep = _analyze_json(capsys, str(path), "--at", "trigger", "--dense")
+    assert rep["trigger_time"] == 25.0 and rep["snapshot_time"] == pytest.approx(20.0, abs=0.1)
+
+
+# ---------------------------------------------------------------- bad input
+def test_trigger_without_failure_is_an_error(run16, capsys):
+    err = _fail(capsys, run16, "--at", "trigger")
+    assert "no recorded failure" in err
+
+
+@pytest.mark.parametrize("at, msg", [("soon", "expected a loading time"), ("-5", "no snapshot"),
+                                     ("inf", "must be finite")])
+def test_bad_time_is_an_error(run16, capsys, at, msg):
+    assert msg in _fail(capsys, run16, "--at", at, "--dense")
+
+
+def test_missing_run_file(tmp_path, capsys):
+    assert "no such run file" in _fail(capsys, str(tmp_path / "none.h5"), "--at", "1")
+
+
+def test_snapshot_without_contacts_is_an_error(tmp_path, capsys):
+    params = gf.SceneParams(n=16, seed=1)
+    state = initial_state(params)          # separated grains: nothing touches
+    path = tmp_path / "run.h5"
+    with RunWriter(str(path), params) as w:
+        w.set_reference(0.0, state.box_lengths())
+        w.write_snapshot(state, "start", t_start=0.0)
+    export = tmp_path / "k.bin"
+    err = _fail(capsys, str(path), "--at", "0", "--export", str(export))
+    assert "no force-bearing contacts" in err
+    assert not export.exists() and not [p for p in os.listdir(tmp_path) if p.startswith("k.bin")]
+
+
+def test_too_large_for_dense(run64, capsys, monkeypatch, tmp_path):
+    import granfail.analyze as an
+    monkeypatch.setattr(an, "DENSE_LIMIT", 100)
+    export = tmp_path / "k.bin"
+    err = _fail(capsys, run64, "--at", "25", "--dense", "--export", str(export))
+    assert "dense limit 100" in err and not export.exists()
+
+
+def test_unused_solver_option_is_an_error(run16, capsys, tmp_path):
+    export = tmp_path / "k.bin"
+    err = _fail(capsys, run16, "--at", "35", "--dense", "--export", str(export), "-granfail_svd_frobnicate", "3")
+    assert "-granfail_svd_frobnicate" in err and not export.exists()
+
+
+def test_solve_that_fails_is_an_error(run16, capsys, tmp_path):
+    export = tmp_path / "k.bin"
+    err = _fail(capsys, run16, "--at", "35", "--export", str(export), "-granfail_svd_residual_rtol", "1e-30")
+    assert "SpectrumError" in err and not export.exists()
+
+
+def test_export_into_missing_folder_fails_first(run16, capsys, tmp_path):
+    err = _fail(capsys, run16, "--at", "35", "--dense", "--export", str(tmp_path / "no" / "k.bin"))
+    assert "does not exist" in err
+
+
+def test_unknown_cli_option_exits_nonzero(run16, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["analyze", run16, "--at", "35", "--frobnicate"])
+    assert e.value.code != 0
+    assert "--frobnicate" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- MPI
+@pytest.fixture(scope="module")
+def shared_run64(tmp_path_factory):
+    """One run file for all ranks, written by rank 0."""
+    from mpi4py import MPI
+    comm = MPI.COMM_WORLD
+    path = _make_run(tmp_path_factory.mktemp("mpi") / "run.h5", 64) if comm.rank == 0 else None
+    return comm.bcast(path, root=0)
+
+
+def _compare(a, b, path=""):
+    """Same answer: integers and strings equal, floats to 1e-8 relative; timings and
+    the per-iteration details of the solvers are not part of the answer."""
+    skip = {"wall_time", "assembly_time", "timings", "ranks", "iterations", "max_residual", "relative_residual",
+            "residual", "residuals", "null_dim_mumps", "solver", "method", "options", "n_iterations"}
+    if isinstance(a, dict):
+        assert set(a) == set(b), path
+        for k in a:
+            if k not in skip:
+                _compare(a[k], b[k], f"{path}/{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _compare(x, y, f"{path}[{i}]")
+    elif isinstance(a, float):
+        assert b == pytest.approx(a, rel=1e-8, abs=1e-300), path
+    else:
+        assert a == b, path
+
+
+@pytest.mark.mpi
+def test_distributed_assembly_equals_the_serial_csr(shared_run64):
+    from mpi4py import MPI
+    from granfail.contacts import contact_network
+    from granfail.stiffness import assemble, assemble_coo
+    comm = MPI.COMM_WORLD
+    assert comm.size == 2
+    path = shared_run64
+    with RunFile(path) as rf:
+        state = rf.snapshot_at(25.0)
+        law = rf.params.contact
+    net = contact_network(state)
+    from granfail import _petsc
+    stf = assemble(net, law, comm=_petsc.PETSc.COMM_WORLD)
+    k, kg = assemble_coo(net, law, stf.dofs)
+    for mat, ref in ((stf.k, k), (stf.k_geo, kg), (stf.k_tot, k + kg)):
+        r0, r1 = mat.getOwnershipRange()
+        ai, aj, av = mat.getValuesCSR()
+        rows = comm.allgather((r0, r1, ai, aj, av))
+        assert rows[0][0] == 0 and rows[-1][1] == ref.shape[0] and rows[0][1] == rows[1][0]
+        dense = np.zeros(ref.shape)
+        for a, b, ip, jj, vv in rows:
+            for r in range(a, b):
+                dense[r, jj[ip[r - a]:ip[r - a + 1]]] += vv[ip[r - a]:ip[r - a + 1]]
+        assert np.abs(dense - ref.toarray()).max() <= 1e-14 * abs(ref).max()
+    stf.destroy()
+
+
+@pytest.mark.mpi
+def test_analyze_gives_the_same_answer_on_two_ranks(shared_run64, capsys):
+    from mpi4py import MPI
+    from granfail import _petsc
+    from granfail.analyze import _loading_rate, analyze_snapshot
+    comm = MPI.COMM_WORLD
+    path = shared_run64
+    code = main(["analyze", path, "--at", "25", "--json"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert (out != "") == (comm.rank == 0)      # only rank 0 prints
+    parallel = comm.bcast(json.loads(out) if comm.rank == 0 else None, root=0)
+    assert parallel["ranks"] == 2
+    # the same analysis on one process (each rank on its own)
+    with RunFile(path) as rf:
+        state = rf.snapshot_at(25.0)
+        params = rf.params
+        _, rate = _loading_rate(rf, params, state.time - rf.t_start)
+    serial, stf = analyze_snapshot(state, params, rate, comm=_petsc.PETSc.COMM_SELF)
+    stf.destroy()
+    serial = json.loads(json.dumps(serial, default=float))
+    # the null singular values are rounding noise (~1e-16 sigma_max) on any number of ranks
+    for name in ("k", "k_tot"):
+        nd = serial[name]["null_dim"]
+        assert parallel[name]["null_dim"] == nd
+        assert max(parallel[name]["sigma"][:nd]) < 1e-10 * parallel[name]["sigma_max"]
+        serial[name]["sigma"] = serial[name]["sigma"][nd:]
+        parallel[name]["sigma"] = parallel[name]["sigma"][nd:]
+    common = {k: parallel[k] for k in serial}
+    _compare(serial, common)
