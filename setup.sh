@@ -58,7 +58,7 @@ echo "numpy==$NUMPY" > "$VENV/constraints.txt"
 export PIP_CONSTRAINT="$PWD/$VENV/constraints.txt" PIP_DISABLE_PIP_VERSION_CHECK=1
 missing=$("$PY" - <<'PYX'
 import importlib.util as u
-need = {"h5py": "h5py>=3", "tqdm": "tqdm", "pytest": "pytest", "Cython": "Cython>=0.29.30",
+need = {"h5py": "h5py>=3", "scipy": "scipy>=1.8", "tqdm": "tqdm", "pytest": "pytest", "Cython": "Cython>=0.29.30",
         "setuptools": "setuptools>=61", "matplotlib": "matplotlib"}
 print(" ".join(v for k, v in need.items() if u.find_spec(k) is None))
 PYX

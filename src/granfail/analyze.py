@@ -135,7 +135,7 @@ def analyze_snapshot(state, params, eps_rate: float, comm=None, dense: bool = Fa
         stf.destroy()
         raise AnalyzeError("the loaded walls (bottom and top) have no contact in this snapshot: the load "
                            "is not transmitted, nothing to analyse")
-    report = {"n": int(state.n), "time": float(state.time), "counts": stf.counts(),
+    report = {"n": int(state.n), "simulation_time": float(state.time), "counts": stf.counts(),
               "sliding": int(np.count_nonzero(is_sliding(net.status[dofs.pairs]))),
               "assembly_time": stf.assembly_time}
     report["hyperstaticity"] = hyperstaticity(net, dofs, law)
