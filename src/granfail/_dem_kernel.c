@@ -253,7 +253,8 @@ static inline int sliding_status(double ft) { return ft > 0.0 ? GF_SLIDING_POS :
    mode as a compile-time constant so the hot stepping path carries no
    branches for the frozen-status (finite-difference) and frictionless modes. */
 static inline __attribute__((always_inline)) int forces_impl(gf_nlist *nl, const gf_sys *s, const gf_params *p,
-                                                              const int freeze, const int friction) {
+                                                              const int freeze, const int friction,
+                                                              const int zero_first) {
     const int n = s->n;
     const double *x = s->pos, *v = s->vel, *r = s->radius, *om = s->omega;
     double *f = s->force, *tq = s->torque;
@@ -261,8 +262,10 @@ static inline __attribute__((always_inline)) int forces_impl(gf_nlist *nl, const
     const int rec = p->record_events && !freeze;
     const int64_t step = *s->step;
     const double time = *s->time;
-    memset(f, 0, (size_t)(2 * n) * sizeof(double));
-    memset(tq, 0, (size_t)n * sizeof(double));
+    if (zero_first) { /* gf_run zeroes them inside its drift loop instead */
+        memset(f, 0, (size_t)(2 * n) * sizeof(double));
+        memset(tq, 0, (size_t)n * sizeof(double));
+    }
     double wf[4] = {0.0, 0.0, 0.0, 0.0};
 
     const int np = nl->n_pairs;
@@ -375,9 +378,15 @@ static inline __attribute__((always_inline)) int forces_impl(gf_nlist *nl, const
 }
 
 int gf_forces(gf_nlist *nl, const gf_sys *s, const gf_params *p) {
-    if (p->freeze_status) return forces_impl(nl, s, p, 1, 1);
-    if (p->friction) return forces_impl(nl, s, p, 0, 1);
-    return forces_impl(nl, s, p, 0, 0);
+    if (p->freeze_status) return forces_impl(nl, s, p, 1, 1, 1);
+    if (p->friction) return forces_impl(nl, s, p, 0, 1, 1);
+    return forces_impl(nl, s, p, 0, 0, 1);
+}
+
+/* the stepping path: forces already zeroed, never frozen */
+static int forces_step(gf_nlist *nl, const gf_sys *s, const gf_params *p) {
+    if (p->friction) return forces_impl(nl, s, p, 0, 1, 0);
+    return forces_impl(nl, s, p, 0, 0, 0);
 }
 
 static inline void kick(gf_sys *s, const double *inv_m, const double *inv_I, double h) {
@@ -390,14 +399,49 @@ static inline void kick(gf_sys *s, const double *inv_m, const double *inv_I, dou
         v[2 * i + 1] += a * f[2 * i + 1];
         om[i] += h * inv_I[i] * tq[i];
     }
+}
+
+static inline void kick_walls(gf_sys *s, double h) {
     for (int w = 0; w < 4; w++) s->wall_vel[w] += h / s->wall_mass[w] * s->wall_force[w];
+}
+
+/* One pass over the grains: the closing half kick of the previous step (if
+   `close_previous`), the opening half kick and the drift of this one, the
+   largest displacement since the last neighbour-list build, and the zeroing
+   of the force accumulators. Fusing the passes saves memory traffic; each
+   element still sees exactly the operations, in the order, of separate
+   loops, so results are bitwise those of the unfused scheme whatever the
+   chunk boundaries. Returns the squared largest displacement. */
+static inline __attribute__((always_inline)) double kick_drift(gf_sys *s, const gf_nlist *nl, const double *inv_m,
+                                                                const double *inv_I, double h, double dt,
+                                                                const int close_previous) {
+    const int n = s->n;
+    double *x = s->pos, *v = s->vel, *th = s->theta, *om = s->omega, *f = s->force, *tq = s->torque;
+    const double *x0 = nl->ref_pos;
+    double dmax = 0.0;
+    for (int i = 0; i < n; i++) {
+        const double a = h * inv_m[i], b = h * inv_I[i];
+        double vx = v[2 * i], vy = v[2 * i + 1], w = om[i];
+        const double fx = f[2 * i], fy = f[2 * i + 1], t = tq[i];
+        if (close_previous) { vx += a * fx; vy += a * fy; w += b * t; }
+        vx += a * fx; vy += a * fy; w += b * t;
+        v[2 * i] = vx; v[2 * i + 1] = vy; om[i] = w;
+        const double px = x[2 * i] + dt * vx, py = x[2 * i + 1] + dt * vy;
+        x[2 * i] = px; x[2 * i + 1] = py;
+        th[i] += dt * w;
+        f[2 * i] = 0.0; f[2 * i + 1] = 0.0; tq[i] = 0.0;
+        const double dx = px - x0[2 * i], dy = py - x0[2 * i + 1], d = dx * dx + dy * dy;
+        dmax = d > dmax ? d : dmax;
+    }
+    return dmax;
 }
 
 int64_t gf_run(gf_nlist *nl, gf_sys *s, const gf_params *p, int64_t nsteps, int max_events) {
     const int n = s->n;
     const double dt = p->dt, h = 0.5 * dt;
+    if (nsteps <= 0) return 0;
     if (!nl->built && gf_build(nl, s, p)) return -1;
-    /* reciprocals once per call: divisions would dominate the two kicks */
+    /* reciprocals once per call: divisions would dominate the kicks */
     double *inv_m = (double *)malloc((size_t)(2 * n) * sizeof(double));
     if (!inv_m) return -1;
     double *inv_I = inv_m + n;
@@ -405,18 +449,10 @@ int64_t gf_run(gf_nlist *nl, gf_sys *s, const gf_params *p, int64_t nsteps, int 
     const double lim = 0.25 * p->skin * p->skin; /* rebuild once anything moved skin/2 */
     int64_t done = 0;
     for (; done < nsteps; done++) {
-        kick(s, inv_m, inv_I, h);
-        double *x = s->pos, *v = s->vel, *th = s->theta, *om = s->omega;
-        const double *x0 = nl->ref_pos;
-        double dmax = 0.0;
-        for (int i = 0; i < n; i++) {
-            const double a = x[2 * i] + dt * v[2 * i], b = x[2 * i + 1] + dt * v[2 * i + 1];
-            x[2 * i] = a;
-            x[2 * i + 1] = b;
-            th[i] += dt * om[i];
-            const double dx = a - x0[2 * i], dy = b - x0[2 * i + 1], d = dx * dx + dy * dy;
-            dmax = d > dmax ? d : dmax;
-        }
+        double dmax = done == 0 ? kick_drift(s, nl, inv_m, inv_I, h, dt, 0)
+                                : kick_drift(s, nl, inv_m, inv_I, h, dt, 1);
+        if (done > 0) kick_walls(s, h);
+        kick_walls(s, h);
         for (int w = 0; w < 4; w++) {
             s->wall_pos[w] += dt * s->wall_vel[w];
             const double d = s->wall_pos[w] - nl->ref_wall[w];
@@ -426,10 +462,11 @@ int64_t gf_run(gf_nlist *nl, gf_sys *s, const gf_params *p, int64_t nsteps, int 
         /* time as step * dt, not a running sum, so it never drifts */
         *s->time = (double)(*s->step) * dt;
         if (dmax >= lim && gf_build(nl, s, p)) { free(inv_m); return -1; }
-        if (gf_forces(nl, s, p)) { free(inv_m); return -1; }
-        kick(s, inv_m, inv_I, h);
+        if (forces_step(nl, s, p)) { free(inv_m); return -1; }
         if (nl->n_events >= max_events) { done++; break; }
     }
+    kick(s, inv_m, inv_I, h); /* the closing half kick of the last step */
+    kick_walls(s, h);
     free(inv_m);
     return done;
 }
