@@ -254,7 +254,7 @@ static inline int sliding_status(double ft) { return ft > 0.0 ? GF_SLIDING_POS :
    branches for the frozen-status (finite-difference) and frictionless modes. */
 static inline __attribute__((always_inline)) int forces_impl(gf_nlist *nl, const gf_sys *s, const gf_params *p,
                                                               const int freeze, const int friction,
-                                                              const int zero_first) {
+                                                              const int zero_first, const int store) {
     const int n = s->n;
     const double *x = s->pos, *v = s->vel, *r = s->radius, *om = s->omega;
     double *f = s->force, *tq = s->torque;
@@ -321,7 +321,8 @@ static inline __attribute__((always_inline)) int forces_impl(gf_nlist *nl, const
             if (rec && push_event(nl, step, time, i, j, old, st)) return -1;
             ST[k] = (int8_t)st;
         }
-        XI[k] = xi; FN[k] = fn; FT[k] = ft;
+        XI[k] = xi;
+        if (store) { FN[k] = fn; FT[k] = ft; } /* only read back after a run */
         const double fx = fn * nx - ft * ny, fy = fn * ny + ft * nx;
         f[2 * i] += fx; f[2 * i + 1] += fy;
         f[2 * j] -= fx; f[2 * j + 1] -= fy;
@@ -352,7 +353,7 @@ static inline __attribute__((always_inline)) int forces_impl(gf_nlist *nl, const
             if (rec && push_event(nl, step, time, i, -(w + 1), old, GF_FRICTIONLESS)) return -1;
             nl->wstatus[k] = GF_FRICTIONLESS;
         }
-        nl->wfn[k] = fn;
+        if (store) nl->wfn[k] = fn;
         f[2 * i + axis] += sgn * fn;
         wf[w] -= sgn * fn;
     }
@@ -378,15 +379,15 @@ static inline __attribute__((always_inline)) int forces_impl(gf_nlist *nl, const
 }
 
 int gf_forces(gf_nlist *nl, const gf_sys *s, const gf_params *p) {
-    if (p->freeze_status) return forces_impl(nl, s, p, 1, 1, 1);
-    if (p->friction) return forces_impl(nl, s, p, 0, 1, 1);
-    return forces_impl(nl, s, p, 0, 0, 1);
+    if (p->freeze_status) return forces_impl(nl, s, p, 1, 1, 1, 1);
+    if (p->friction) return forces_impl(nl, s, p, 0, 1, 1, 1);
+    return forces_impl(nl, s, p, 0, 0, 1, 1);
 }
 
 /* the stepping path: forces already zeroed, never frozen */
-static int forces_step(gf_nlist *nl, const gf_sys *s, const gf_params *p) {
-    if (p->friction) return forces_impl(nl, s, p, 0, 1, 0);
-    return forces_impl(nl, s, p, 0, 0, 0);
+static int forces_step(gf_nlist *nl, const gf_sys *s, const gf_params *p, int store) {
+    if (p->friction) return forces_impl(nl, s, p, 0, 1, 0, store);
+    return forces_impl(nl, s, p, 0, 0, 0, store);
 }
 
 static inline void kick(gf_sys *s, const double *inv_m, const double *inv_I, double h) {
@@ -462,7 +463,12 @@ int64_t gf_run(gf_nlist *nl, gf_sys *s, const gf_params *p, int64_t nsteps, int 
         /* time as step * dt, not a running sum, so it never drifts */
         *s->time = (double)(*s->step) * dt;
         if (dmax >= lim && gf_build(nl, s, p)) { free(inv_m); return -1; }
-        if (forces_step(nl, s, p)) { free(inv_m); return -1; }
+        /* contact forces are stored on the last step only, or on every step
+           once a stop for a full event buffer could come (no step can add
+           more events than there are listed contacts) */
+        const int store = done == nsteps - 1 || 2 * (int64_t)nl->n_events >= max_events ||
+                          (int64_t)max_events < 2 * ((int64_t)nl->n_pairs + nl->n_wall) + 2;
+        if (forces_step(nl, s, p, store)) { free(inv_m); return -1; }
         if (nl->n_events >= max_events) { done++; break; }
     }
     kick(s, inv_m, inv_I, h); /* the closing half kick of the last step */
