@@ -172,6 +172,9 @@ def cmd_run(args) -> int:
             bar.close()
         writer.set_attrs(preparation=report.to_dict(), loading=load_proto.to_dict())
         if not args.quiet:
+            if not report.jammed:
+                print(f"warning: the box was still shrinking after {report.compress_time_used:.1f} time units "
+                      "of compression; raise preparation.max_compress_time", file=sys.stderr)
             print(f"prepared: KE after compression {report.ke_after_compression:.3e}, after settling "
                   f"{report.ke_after_settling:.3e}, box {report.box[0]:.4f} x {report.box[1]:.4f}, "
                   f"{report.n_contacts} contacts", file=sys.stderr)
@@ -201,6 +204,8 @@ def cmd_run(args) -> int:
         "ke_after_compression": report.ke_after_compression,
         "ke_after_settling": report.ke_after_settling,
         "prepared_box": list(report.box),
+        "compress_time_used": report.compress_time_used,
+        "jammed": report.jammed,
         "failure_detected": result.failure_detected,
         "failure_time": result.failure_time,
         "R_failure": result.failure_R,

@@ -43,11 +43,27 @@ class PreparationProtocol:
     settle_time: float = 40.0
     damping_rate: float = 1.0
     record_events: bool = False
+    #: The walls of a large box need longer than the paper's 10 time units to
+    #: reach the grains and jam them (the compression time grows with the box
+    #: side). Stage 1 is therefore extended, one time unit at a time, while the
+    #: box area still shrinks by more than ``jam_tolerance`` per time unit, up
+    #: to ``max_compress_time`` (default ``compress_time * max(1, L / 4)``, so
+    #: N = 16 keeps exactly the paper's 10).
+    jam_tolerance: float = 1e-4
+    max_compress_time: float | None = None
 
     def __post_init__(self):
         _positive("compress_time", self.compress_time)
         _positive("settle_time", self.settle_time, allow_zero=True)
         _positive("damping_rate", self.damping_rate, allow_zero=True)
+        _positive("jam_tolerance", self.jam_tolerance)
+        if self.max_compress_time is not None:
+            _positive("max_compress_time", self.max_compress_time)
+
+    def compression_limit(self, params: SceneParams) -> float:
+        if self.max_compress_time is not None:
+            return max(self.compress_time, self.max_compress_time)
+        return self.compress_time * max(1.0, params.box_length / 4.0)
 
 
 @dataclass
@@ -57,6 +73,8 @@ class PreparationReport:
 
     ke_after_compression: float
     ke_after_settling: float
+    compress_time_used: float
+    jammed: bool
     steps: int
     wall_time: float
     box: tuple
@@ -96,6 +114,11 @@ def _run_for(stepper: Stepper, kp: KernelParams, nsteps: int, chunk: int, progre
     return EventLog.concatenate(logs)
 
 
+def _box_area(state: State) -> float:
+    lx, ly = state.box_lengths()
+    return lx * ly
+
+
 def prepare(params: SceneParams, protocol: PreparationProtocol = PreparationProtocol(),
             state: State | None = None, progress=None) -> tuple[State, PreparationReport]:
     """Prepare a packing (Sec. II D) from ``initial_state(params)``.
@@ -115,16 +138,30 @@ def prepare(params: SceneParams, protocol: PreparationProtocol = PreparationProt
     chunk = max(1, int(round(1.0 / dt)))
     n1 = int(round(protocol.compress_time / dt))
     n2 = int(round(protocol.settle_time / dt))
-    ev1 = _run_for(stepper, kp1, n1, chunk, progress)
+    # stage 1, and its extension while the box still shrinks (judged over the last time unit)
+    first = max(0, n1 - chunk)
+    ev1 = [_run_for(stepper, kp1, first, chunk, progress)]
+    area_before = _box_area(state)
+    ev1.append(_run_for(stepper, kp1, n1 - first, chunk, progress))
+    limit = int(round(protocol.compression_limit(params) / dt))
+    while True:
+        area = _box_area(state)
+        jammed = abs(area_before - area) <= protocol.jam_tolerance * area
+        if jammed or n1 + chunk > limit:
+            break
+        area_before = area
+        ev1.append(_run_for(stepper, kp1, chunk, chunk, progress))
+        n1 += chunk
     ke1 = state.kinetic_energy()
     ev2 = _run_for(stepper, kp2, n2, chunk, progress)
     ke2 = state.kinetic_energy()
     switch_friction_on(state)
     report = PreparationReport(
-        ke_after_compression=ke1, ke_after_settling=ke2, steps=n1 + n2,
+        ke_after_compression=ke1, ke_after_settling=ke2, compress_time_used=n1 * dt, jammed=bool(jammed),
+        steps=n1 + n2,
         wall_time=_time.perf_counter() - t0, box=state.box_lengths(),
         n_contacts=int(state.contact_i.size), n_wall_contacts=int(state.wall_contact_grain.size),
-        events=EventLog.concatenate([ev1, ev2]))
+        events=EventLog.concatenate(ev1 + [ev2]))
     return state, report
 
 
