@@ -123,3 +123,15 @@ def test_tiled_packing_relaxes_to_equilibrium(prepared16):
     hi = relaxed.wall_pos[[RIGHT, TOP]]
     assert np.all(relaxed.pos > lo) and np.all(relaxed.pos < hi)
     assert 2 * rep.n_contacts / 64 > 2.5
+
+
+def test_compression_is_extended_until_the_box_is_jammed():
+    """A 256-grain box (L = 4) is not jammed one time unit after the walls
+    start; the preparation keeps compressing until the box stops shrinking,
+    and says when it had to give up."""
+    p = SceneParams(n=256, seed=1)
+    _, short = prepare(p, PreparationProtocol(compress_time=1.0, settle_time=0.0, max_compress_time=1.0))
+    assert not short.jammed and short.compress_time_used == pytest.approx(1.0, abs=1e-3)
+    _, rep = prepare(p, PreparationProtocol(compress_time=1.0, settle_time=1.0, max_compress_time=40.0))
+    assert rep.jammed and 1.5 < rep.compress_time_used < 40.0
+    assert 2 * rep.n_contacts / 256 > 3.0
