@@ -42,7 +42,7 @@ def bench_packing(n: int, seed: int, cache: str | None):
     for 3 time units under the walls (walls far from the grains would need a
     compression time growing with the box side)."""
     params = SceneParams(n=n, seed=seed)
-    path = os.path.join(cache, f"dem_n{n}_s{seed}.h5") if cache else None
+    path = os.path.join(cache, f"dem_n{n}_s{seed}_p2.h5") if cache else None  # p2: packing recipe version
     if path and os.path.exists(path):
         return params, load_state(path)
     k = int(round(math.sqrt(n / TILE_BASE)))
