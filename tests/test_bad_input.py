@@ -113,3 +113,13 @@ def test_cli_resume_continues_bitwise(tmp_path, capsys):
         assert rf.snapshot(rf.snapshot_info()[-1][0]).equal(final)
     assert main(["resume", str(a / "run.h5"), "--snapshot", "nope", "--out", str(tmp_path / "c")]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+def test_cli_bench_dem_runs_and_writes_json(tmp_path, capsys):
+    out = tmp_path / "dem.json"
+    assert main(["bench", "dem", "--n-list", "16", "--repeat", "1", "--block-seconds", "0.05", "--no-full-run",
+                 "--cache", "", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    row = d["stepping"][0]
+    assert row["n"] == 16 and row["us_per_step"] > 0 and row["particle_steps_per_s"] > 0
+    assert "us/step" in capsys.readouterr().out
