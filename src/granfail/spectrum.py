@@ -6,8 +6,23 @@ at least). The null modes and the smallest singular values
 ``k v_i = sigma_i u_i``, ``k^T u_i = sigma_i v_i`` are what the analysis of
 Sec. III needs, at N = 16 in a test and at N = 65536 (192k DOF) under MPI.
 
-Default method (``cross_sinvert``)
-----------------------------------
+Default (``auto``): ``lu_pinv``, falling back to ``cross_sinvert`` if it fails
+its checks. Both give the triplets to ~1e-14 relative on DEM matrices.
+
+``lu_pinv`` (one LU of A, no squaring; see :func:`_lu_pinv`)
+------------------------------------------------------------
+MUMPS LU of A with null-pivot detection; its inverse G (null pivots fixed)
+is a generalised inverse of A (``A G A = A``, checked on a random vector;
+false when MUMPS miscounted, and then the method raises). The null spaces
+are the ranges of the projectors ``I - G A`` and ``I - G^T A^T`` applied to
+random blocks wider than the nullity, so a repeated zero is never partly
+missed; the smallest nonzero triplets are the largest of
+``A^+ = P_row G P_col`` (thick-restart Lanczos, two triangular solves per
+step). Costs one LU plus ~4 solves per wanted triplet; nonsymmetric A costs
+the same as symmetric.
+
+``cross_sinvert`` (independent of MUMPS's pivot count)
+------------------------------------------------------
 1. ``sigma_max`` from a short power iteration on ``A^T A`` (deterministic
    start vector, so the same on any number of ranks). It only sets scales.
 2. ``B = A^T A`` formed explicitly (``MatTransposeMatMult``). Its smallest
@@ -19,7 +34,12 @@ Default method (``cross_sinvert``)
    still separates the zero and tiny eigenvalues (``~1e12 / sigma_max^2``)
    from the rest by orders of magnitude. A shift of exactly 0 would factor a
    singular matrix.
-3. Rayleigh-Ritz with A itself on the converged invariant subspace ``V``:
+2b. Completion (:func:`_complete_subspace`): one more inverse-iteration step
+   on the EPS vectors (null part projected out) and a random block after two
+   steps, doubled until it adds no further null direction: Krylov-Schur,
+   started from one vector, misses members of a repeated zero (measured: 9
+   of 13 on a diagonal matrix).
+3. Rayleigh-Ritz with A itself on that subspace ``V``:
    the thin SVD ``A V = P S Q^T`` gives ``sigma_i = S_i``, ``v_i = V Q_i``
    and, for sigma clearly nonzero, ``u_i = P_i = A v_i / sigma_i``. The
    eigenvectors of the formed ``B`` are individually inaccurate (rounding in
@@ -27,33 +47,46 @@ Default method (``cross_sinvert``)
    null vector and a sigma = 1e-7 sigma_max vector), but the subspace they
    span is accurate to ~eps sigma_max^2 / sigma_{k+1}^2 and the projection
    undoes the mixing. So sigma is never the square root of a tiny
-   eigenvalue.
+   eigenvalue. Limitation (measured): the Krylov vectors of the inverted
+   operator carry rounding errors ~eps / |tau| relative to its huge null
+   eigenvalues, so the vectors of the largest wanted values, when an
+   unwanted value is close (N = 16: 0.0472 vs 0.0490 sigma_max), keep
+   residuals ~1e-9 sigma_max; values are still exact to 1e-14.
 4. Left vectors of null or tiny singular values cannot come from
    ``A v / sigma``; they come from the same procedure applied to
-   ``C = A A^T``, paired with the right ones by a small two-sided
-   projection ``U^T A V`` inside that group.
-5. Checks: both residuals ``|A v - sigma u|`` and ``|A^T u - sigma v|`` must
-   be below ``residual_rtol * sigma_max`` (default 1e-8); the solver's
-   converged reason must be positive and it must return as many pairs as
-   requested. Otherwise :class:`SpectrumError` is raised.
+   ``C = A A^T`` (skipped when A is symmetric: then they are the right
+   ones), paired with the right ones by a small two-sided projection
+   ``U^T A V`` inside that group.
+
+Checks (all methods): both residuals ``|A v - sigma u|`` and
+``|A^T u - sigma v|`` must be below ``residual_rtol * sigma_max`` (default
+1e-8); the solver's converged reason must be positive and it must return as
+many pairs as requested. Otherwise :class:`SpectrumError` is raised.
 
 Null dimension: the number of ``sigma < null_rtol * sigma_max`` with
-``null_rtol = 1e-10`` (``-granfail_svd_null_rtol``). Measured on DEM
-stiffness matrices (N = 64 ... 65536, see scaling/bench_svd.py): the
-computed null values are 1e-17 ... 1e-13 sigma_max, the smallest nonzero
-ones 3e-3 (N = 64) down to ~1e-6 (N = 65536) sigma_max; a constructed
-matrix with sigma_min = 1e-7 sigma_max (tests) is resolved to 1e-9 relative.
-1e-10 sits three decades above the noise and three below the smallest
-physical value. When all returned values are null the request grows
-(doubling) until the largest returned value is not, so that the null
-dimension is never capped by ``nsv``.
+``null_rtol = 1e-10`` (``-granfail_svd_null_rtol``). Measured on the DEM
+stiffness matrices of scaling/bench_svd.py (N = 16 ... 65536, both robust
+methods): the computed null values are 2e-16 ... 8e-14 sigma_max, the
+smallest nonzero ones 3e-3 (N = 64) down to 5.6e-7 (N = 65536, scaling
+roughly like 1/N); an under-prepared, still moving N = 65536 packing had
+143 null values up to 1.7e-12 and a smallest nonzero one of 2e-8. A
+constructed matrix with sigma_min = 1e-7 sigma_max (tests) is resolved to
+1e-9 relative. So 1e-10 sits two or more decades above the noise and
+two or more below the smallest physical value seen. When all returned
+values are null the request grows (doubling) until the largest returned
+value is not, so that the null dimension is never capped by ``nsv``.
 
-Independent cross-check: a MUMPS LU factorisation of A with null-pivot
-detection (ICNTL(24) = 1) and the threshold CNTL(3) = ``mumps_null_rtol``
-(1e-8) relative to the matrix norm; INFOG(28) is the number of null pivots,
-reported as ``null_dim_mumps`` and compared (``null_dim_agrees``).
-Disagreement is flagged, not raised: pivoting-based rank detection is a
-heuristic.
+Cross-check: a MUMPS LU factorisation of A with null-pivot detection
+(ICNTL(24) = 1) and the threshold CNTL(3) = ``mumps_null_rtol`` (1e-8,
+relative to the matrix norm: measured, scaling A by 1e3 does not change the
+count); INFOG(28) is the number of null pivots, reported as
+``null_dim_mumps`` and compared (``null_dim_agrees``). Disagreement is
+flagged, not raised: pivoting-based rank detection is a heuristic (a matrix
+with sigma = 1e-9, 1e-12, 0 times sigma_max gives 2 null pivots at 1e-8).
+For ``cross_sinvert`` this is an extra LU, independent of the solve; for
+``lu_pinv`` it is the count of its own factorisation, while its null
+dimension comes from the rank of ``I - G A`` (they can differ: at CNTL(3) =
+1e-18 MUMPS counts 0 and lu_pinv still finds the 2 null modes).
 
 Options (PETSc database, prefix ``granfail_svd_`` by default): the EPS, ST,
 KSP and PC of every solve take ``-granfail_svd_eps_*``, ``-granfail_svd_st_*``
@@ -67,7 +100,7 @@ Package-level knobs: ``-granfail_svd_method``, ``-granfail_svd_null_rtol``,
 
 Methods (``method`` argument or ``-granfail_svd_method``):
 
-``cross_sinvert`` (default)  as above.
+``auto`` (default), ``lu_pinv``, ``cross_sinvert``  as above.
 ``cyclic_sinvert``  EPS on ``H = [[0, A], [A^T, 0]]`` (eigenvalues
     ``+-sigma``), shift-and-invert at ``-target_rtol sigma_max`` with a MUMPS
     symmetric-indefinite factorisation; no squaring, but a Krylov method on H
@@ -76,11 +109,14 @@ Methods (``method`` argument or ``-granfail_svd_method``):
     SVD solvers with ``SVD_SMALLEST`` and no spectral transformation (naive).
 ``svd_cross_sinvert0``  SLEPc's cross solver, explicit matrix,
     shift-and-invert at target 0 (naive: factors a singular matrix).
-All methods share the post-processing of steps 3-5, so their failures show
-as exceptions, not as silently wrong answers.
+All methods share the post-processing (Rayleigh-Ritz with A, left vectors,
+checks), so their failures show as exceptions, not as silently wrong
+answers. Options of lu_pinv's Lanczos: ``-granfail_svd_pinv_svd_*``, of its
+factorisation ``-granfail_svd_pinv_mat_mumps_*``.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping
@@ -94,7 +130,7 @@ __all__ = ["SpectrumError", "SpectrumResult", "smallest_singular_triplets", "den
 
 #: default relative null threshold: sigma < NULL_RTOL * sigma_max is null
 NULL_RTOL = 1e-10
-DEFAULT_METHOD = "cross_sinvert"
+DEFAULT_METHOD = "auto"
 _HINT = ("(run with -{p}eps_converged_reason -{p}eps_monitor, or -{p}svd_converged_reason for the svd_* "
          "methods, to see the iterations; -{p}eps_max_it / -{p}eps_tol / -{p}eps_ncv change the limits)")
 
@@ -128,10 +164,11 @@ class SpectrumResult:
     wall_time: float
     nsv_requested: int
     n_iterations: int | None = None
-    method: str = DEFAULT_METHOD
+    method: str = "auto"
     options: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     grown: bool = False
+    details: dict = field(default_factory=dict)
 
     @property
     def null_dim_agrees(self) -> bool | None:
@@ -153,7 +190,7 @@ class SpectrumResult:
              "n_iterations": self.n_iterations, "max_residual": self.max_residual,
              "relative_residual": self.max_residual / self.sigma_max if self.sigma_max > 0 else 0.0,
              "residuals": self.residuals.tolist(), "options": self.options, "timings": self.timings,
-             "grown": self.grown}
+             "grown": self.grown, "details": self.details}
         if vectors:
             d["right"] = self.right.tolist()
             d["left"] = None if self.left is None else self.left.tolist()
@@ -175,7 +212,11 @@ _EPS_SINVERT_CHOLESKY = {
 _SVD_NAIVE = {"svd_tol": 1e-10, "svd_max_it": 1000}
 METHODS: dict[str, Mapping[str, Any]] = {
     "cross_sinvert": _EPS_SINVERT_CHOLESKY,
-    "cyclic_sinvert": _EPS_SINVERT_CHOLESKY,  # MUMPS Cholesky on an indefinite matrix = LDL^T (SYM=2)
+    # options of the inner Lanczos on the pseudo-inverse live under <prefix>pinv_
+    "lu_pinv": {"pinv_svd_type": "trlanczos", "pinv_svd_tol": 1e-12, "pinv_svd_max_it": 500},
+    # MUMPS "Cholesky" of the indefinite H - tau I is LDL^T with 2x2 pivots (SYM=2); the delayed
+    # pivots need more workspace than MUMPS's estimate (INFOG(1) = -9 otherwise)
+    "cyclic_sinvert": {**_EPS_SINVERT_CHOLESKY, "st_mat_mumps_icntl_14": 200},
     "svd_cross": {**_SVD_NAIVE, "svd_type": "cross"},
     "svd_cyclic": {**_SVD_NAIVE, "svd_type": "cyclic"},
     "svd_lanczos": {**_SVD_NAIVE, "svd_type": "lanczos"},
@@ -226,10 +267,6 @@ def _SLEPc():
     return SLEPc
 
 
-def _mpi(A):
-    return A.getComm().tompi4py()
-
-
 def _gather(vec) -> np.ndarray:
     """A distributed Vec as a full numpy array on every rank (rank order = global order)."""
     comm = vec.getComm().tompi4py()
@@ -237,13 +274,6 @@ def _gather(vec) -> np.ndarray:
     if comm.Get_size() == 1:
         return local
     return np.concatenate(comm.allgather(local))
-
-
-def _to_vec(template, full: np.ndarray):
-    v = template.duplicate()
-    r0, r1 = v.getOwnershipRange()
-    v.setArray(full[r0:r1])
-    return v
 
 
 def _apply(A, X: np.ndarray, transpose: bool = False) -> np.ndarray:
@@ -378,22 +408,52 @@ def _eps_smallest(M, nev: int, target: float, opts: SolverOptions, time_limit: f
             f"EPS (shift-and-invert at target {eps.getTarget():.3e}) stopped with reason {reason} after {its} "
             f"iterations with {nconv} of {want} eigenpairs converged " + _HINT.format(p=opts.prefix))
     vr = M.createVecRight()
-    w = M.createVecRight()
-    st = eps.getST()
     vals = np.empty(nconv)
     vecs = np.empty((n, nconv))
     for i in range(nconv):
         vals[i] = eps.getEigenpair(i, vr).real
-        # one more inverse-iteration step on the existing factorisation: it
-        # damps the components along large eigenvalues, which dominate the
-        # residual |A^T u - sigma v| of u = A v / sigma, by ~|tau| / lambda_max
-        st.apply(vr, w)
-        w.normalize()
-        vecs[:, i] = _gather(w)
+        vecs[:, i] = _gather(vr)
     vr.destroy()
-    w.destroy()
     order = np.argsort(vals, kind="stable")
     return vals[order], vecs[:, order], its, eps
+
+
+def _inverse_steps(eps, X: np.ndarray, steps: int, deflate: np.ndarray | None = None) -> np.ndarray:
+    """``steps`` applications of the EPS's ST, (M - tau I)^{-1}, to the columns of X (normalised).
+
+    Reuses the factorisation of the finished EPS solve. ``deflate`` (an
+    orthonormal, replicated basis) is projected out after every step: the
+    step multiplies null components by ~1/|tau|, so a 1e-10 trace of them
+    would otherwise dominate the vector and cancellation would cost digits.
+    """
+    st = eps.getST()
+    x, y = eps.getOperators()[0].createVecs()
+    r0, r1 = x.getOwnershipRange()
+    comm = x.getComm().tompi4py()
+    Z = None if deflate is None or deflate.shape[1] == 0 else deflate[r0:r1]
+    out = np.empty_like(X)
+    for j in range(X.shape[1]):
+        x.setArray(X[r0:r1, j])
+        for _ in range(steps):
+            st.apply(x, y)
+            if Z is not None:
+                a = y.getArray()
+                for _twice in range(2):
+                    c = Z.T @ a
+                    if comm.Get_size() > 1:
+                        c = comm.allreduce(c)
+                    a -= Z @ c
+            y.normalize()
+            y.copy(x)
+        out[:, j] = _gather(x)
+    x.destroy()
+    y.destroy()
+    return out
+
+
+def _random_block(n: int, p: int, seed: int) -> np.ndarray:
+    """The same pseudo-random n x p block on every rank (global row order)."""
+    return np.random.default_rng(seed).standard_normal((n, p))
 
 
 # --------------------------------------------------------------------------- the methods
@@ -413,7 +473,8 @@ def _cross_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
         with timer("eps_right"):
             vals, V, its, state["eps"] = _eps_smallest(B, nev, target, opts, knobs["time_limit"], state["eps"])
         info["its"] += its
-        return V
+        with timer("block_right"):
+            return _complete_subspace(A, state["eps"], V, smax, knobs["null_rtol"], False)
 
     def left(nev):
         with timer("form"):
@@ -428,7 +489,8 @@ def _cross_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
             vals, U, its, state["eps_left"] = _eps_smallest(state["C"], nev, target, opts, knobs["time_limit"],
                                                             state["eps_left"])
         info["its"] += its
-        return U
+        with timer("block_left"):
+            return _complete_subspace(A, state["eps_left"], U, smax, knobs["null_rtol"], True)
 
     def cleanup():
         for obj in (state["eps"], state["eps_left"], state["C"], B):
@@ -437,12 +499,52 @@ def _cross_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
     return right, (left if want_left else None), info, cleanup
 
 
+def _complete_subspace(A, eps, V: np.ndarray, smax: float, null_rtol: float, transpose: bool,
+                       seed: int = 20090601) -> np.ndarray:
+    """Make sure span(V) holds the *whole* null/tiny singular subspace.
+
+    A Krylov method started from one vector finds a repeated eigenvalue one
+    member at a time, through rounding errors, and may stop before it has all
+    of them (a diagonal matrix with 13 zeros gives 9). So the EPS vectors get
+    one more inverse-iteration step (which also damps their components along
+    large eigenvalues by ~lambda / lambda_far; the null/tiny part is projected
+    out of the others so that the step does not blow it up) and are joined by ``p`` random
+    vectors after two steps, which by then lie in the null/tiny subspace up
+    to ~(|tau| / sigma_next^2)^2. If the Rayleigh-Ritz projection then finds
+    ``p`` more null values than the EPS vectors alone, the random block may
+    still be too small: it is doubled until some random direction stays
+    non-null.
+    """
+    n = V.shape[0]
+    s0, VV, _ = _rayleigh_ritz(A, V, transpose)
+    d0 = _null_count(s0, smax, null_rtol)
+    small = s0 < 1e-6 * smax
+    Z = VV[:, small]
+    V1 = _orthonormal(np.hstack([Z, _inverse_steps(eps, VV[:, ~small], 1, deflate=Z)]))
+    p = max(4, V.shape[1] // 2)
+    while True:
+        p = min(p, n - V1.shape[1])
+        if p <= 0:
+            return V1
+        R = _inverse_steps(eps, _random_block(n, p, seed), 2)
+        W = _orthonormal(np.hstack([V1, R]))
+        sW, VW, _ = _rayleigh_ritz(A, W, transpose)
+        d = _null_count(sW, smax, null_rtol)
+        if d - d0 < p or W.shape[1] >= n:
+            # only the null/tiny Ritz vectors of the enlarged space are kept: the random block is
+            # poorly converged along the larger wanted values, and its Ritz vectors near them
+            # would spoil the EPS vectors (Rayleigh-Ritz vectors suffer from nearby Ritz values)
+            return _orthonormal(np.hstack([V1, VW[:, sW < 1e-6 * smax]]))
+        p *= 2
+        seed += 1
+
+
 def _cyclic_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
     """Right and left subspaces from the eigenvectors of H = [[0, A], [A^T, 0]]."""
     PETSc = _PETSc()
     n = A.getSize()[0]
     with timer("form"):
-        H = _cyclic_matrix(A)
+        H, layout = _cyclic_matrix(A)
     target = -knobs["target_rtol"] * smax
     info = {"its": 0}
     state = {"eps": None, "Y": None}
@@ -458,11 +560,11 @@ def _cyclic_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
 
     def right(nev):
         Y = solve(nev)
-        return _split_cyclic(Y, n, H)[1]
+        return _split_cyclic(Y, layout)[1]
 
     def left(nev):
         Y = state["Y"] if state["Y"] is not None else solve(nev)
-        return _split_cyclic(Y, n, H)[0]
+        return _split_cyclic(Y, layout)[0]
 
     def cleanup():
         if state["eps"] is not None:
@@ -482,7 +584,6 @@ def _cyclic_matrix(A):
     # global numbering of H: rank-blocked [u-part of rank p; v-part of rank p], so both halves stay local
     sizes = comm_py.allgather(r1 - r0)
     starts = np.concatenate([[0], np.cumsum(sizes)])
-    rank = comm_py.Get_rank()
 
     def hidx(j, part):
         # global index in A's numbering -> H index; part 0 = u (rows of A), 1 = v (columns of A)
@@ -498,14 +599,13 @@ def _cyclic_matrix(A):
                               csr=(indptr.astype(PETSc.IntType), cols, vals), comm=comm)
     H.assemble()
     H.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-    H._granfail_layout = (starts, sizes, rank)
     At.destroy()
-    return H
+    return H, (starts, sizes)
 
 
-def _split_cyclic(Y: np.ndarray, n: int, H):
+def _split_cyclic(Y: np.ndarray, layout):
     """Rows of H's eigenvectors -> (u-part, v-part) in A's global numbering."""
-    starts, sizes, _ = H._granfail_layout
+    starts, sizes = layout
     uidx = np.concatenate([2 * starts[p] + np.arange(sizes[p]) for p in range(len(sizes))])
     vidx = np.concatenate([2 * starts[p] + sizes[p] + np.arange(sizes[p]) for p in range(len(sizes))])
     return Y[uidx, :], Y[vidx, :]
@@ -525,9 +625,12 @@ def _slepc_svd(A, nsv, opts, knobs, smax, timer, want_left):
                 svd.setOperators(A)
                 svd.setOptionsPrefix(opts.prefix)
                 svd.setWhichSingularTriplets(SLEPc.SVD.Which.SMALLEST)
-                if knobs["time_limit"] > 0:
-                    svd.setStoppingTest(_time_limit_stop(knobs["time_limit"], SLEPc, "svd"))
                 state["svd"] = svd
+            with opts.inserted():
+                svd.setFromOptions()
+            if knobs["time_limit"] > 0 and svd.getType() in ("lanczos", "trlanczos"):
+                # cross and cyclic run an inner EPS, which refuses a user stopping test
+                svd.setStoppingTest(_time_limit_stop(knobs["time_limit"], SLEPc, "svd"))
             n = A.getSize()[0]
             svd.setDimensions(nsv=min(nev, n))
             with opts.inserted():
@@ -562,7 +665,198 @@ def _slepc_svd(A, nsv, opts, knobs, smax, timer, want_left):
     return solve, (left if want_left else None), info, cleanup
 
 
-_BUILDERS = {"cross_sinvert": _cross_sinvert, "cyclic_sinvert": _cyclic_sinvert}
+def _mat_solve(F, X: np.ndarray, r0: int, r1: int, comm, pcomm) -> np.ndarray:
+    """F^{-1} X for a factored Mat F and a replicated block X, result replicated."""
+    PETSc = _PETSc()
+    n, p = X.shape
+    B = PETSc.Mat().createDense(size=((r1 - r0, n), (None, p)), array=np.ascontiguousarray(X[r0:r1]), comm=pcomm)
+    Y = PETSc.Mat().createDense(size=((r1 - r0, n), (None, p)), comm=pcomm)
+    Y.setUp()
+    B.assemble()
+    Y.assemble()
+    try:
+        F.matSolve(B, Y)
+        local = Y.getDenseArray().copy()
+    finally:
+        B.destroy()
+        Y.destroy()
+    if comm.Get_size() == 1:
+        return local
+    return np.vstack(comm.allgather(local))
+
+
+class _PseudoInverse:
+    """Shell operator A^+ = P_row G P_col for a generalised inverse G (A G A = A).
+
+    For any G with A G A = A, ``A^+ = (A^+ A) G (A A^+)`` and ``A^+ A``,
+    ``A A^+`` are the orthogonal projectors onto the complements of the
+    right and left null spaces: ``P_row = I - N_R N_R^T``,
+    ``P_col = I - N_L N_L^T``. G is the inverse of MUMPS's factorisation of
+    A with null pivots fixed, a rank-d modification of A, hence a
+    generalised inverse of A (rank additivity) when d is the nullity.
+    """
+
+    def __init__(self, ksp, NR: np.ndarray, NL: np.ndarray, r0: int, r1: int, comm):
+        self.ksp, self.NR, self.NL = ksp, NR[r0:r1], NL[r0:r1]
+        self.comm = comm
+        self.solves = 0
+
+    def _project(self, vec, N):
+        if N.shape[1] == 0:
+            return
+        a = vec.getArray()
+        c = N.T @ a
+        if self.comm.Get_size() > 1:
+            c = self.comm.allreduce(c)
+        a -= N @ c
+
+    def mult(self, mat, x, y):
+        t = x.copy()
+        self._project(t, self.NL)
+        self.ksp.solve(t, y)
+        self._project(y, self.NR)
+        t.destroy()
+        self.solves += 1
+
+    def multTranspose(self, mat, x, y):
+        t = x.copy()
+        self._project(t, self.NR)
+        self.ksp.solveTranspose(t, y)
+        self._project(y, self.NL)
+        t.destroy()
+        self.solves += 1
+
+
+def _lu_pinv(A, nsv, opts, knobs, smax, timer, want_left):
+    """Null spaces and smallest nonzero triplets from ONE MUMPS LU of A (no A^T A).
+
+    1. LU of A with null-pivot detection (ICNTL(24) = 1, CNTL(3) =
+       ``mumps_null_rtol``): G = inverse of the fixed factorisation.
+    2. Check ``|A G A x - A x| <= 1e-6 |A x|`` for a random x: G must be a
+       generalised inverse, which fails when MUMPS missed a null pivot; then
+       the method raises (the default method does not depend on MUMPS's count).
+    3. ``N_R = range((I - G A) X)``, ``N_L = range((I - G^T A^T) Y)`` for
+       random blocks X, Y (these are oblique projectors onto the null spaces,
+       so a block wider than the nullity captures all of it, with no Krylov
+       multiplicity problem).
+    4. The largest singular triplets of ``A^+`` (SLEPc thick-restart Lanczos
+       on the shell operator of :class:`_PseudoInverse`, options under
+       ``<prefix>pinv_``) are ``1/sigma`` of the smallest nonzero ones of A;
+       the right vectors of A^+ are the left ones of A and vice versa.
+    The driver's Rayleigh-Ritz with A and residual checks then apply.
+    """
+    PETSc, SLEPc = _PETSc(), _SLEPc()
+    n = A.getSize()[0]
+    comm = A.getComm().tompi4py()
+    info = {"its": 0}
+    state = {"V": None, "U": None}
+    ksp = PETSc.KSP().create(A.getComm())
+    ksp.setOperators(A)
+    ksp.setType(PETSc.KSP.Type.PREONLY)
+    ksp.setOptionsPrefix(opts.prefix + "pinv_")
+    pc = ksp.getPC()
+    pc.setType(PETSc.PC.Type.LU)
+    pc.setFactorSolverType("mumps")
+    pc.setFactorSetUpSolverType()
+    F = pc.getFactorMatrix()
+    F.setMumpsIcntl(24, 1)
+    F.setMumpsCntl(3, knobs["mumps_null_rtol"])
+    with opts.inserted():
+        ksp.setFromOptions()
+    with timer("lu"):
+        ksp.setUp()
+    d_mumps = int(F.getMumpsInfog(28))
+    info["null_dim_mumps"] = d_mumps
+    x, y = A.createVecs()
+    r0, r1 = x.getOwnershipRange()
+
+    def solve_block(X, transpose=False):
+        if not transpose and X.shape[1] > 1:
+            # one multi-right-hand-side MUMPS solve (BLAS-3) instead of a loop
+            try:
+                with timer("matsolve"):
+                    return _mat_solve(F, X, r0, r1, comm, A.getComm())
+            except PETSc.Error:
+                pass
+        out = np.empty_like(X)
+        for j in range(X.shape[1]):
+            x.setArray(X[r0:r1, j])
+            (ksp.solveTranspose if transpose else ksp.solve)(x, y)
+            out[:, j] = _gather(y)
+        return out
+
+    def compute(nev):
+        with timer("ginverse_check"):
+            z = _random_block(n, 1, 7)
+            az = _apply(A, z)
+            err = np.linalg.norm(_apply(A, solve_block(az)) - az) / np.linalg.norm(az)
+        if not np.isfinite(err) or err > 1e-6:
+            raise SpectrumError(
+                f"lu_pinv: the MUMPS factorisation with {d_mumps} null pivots is not a generalised inverse of "
+                f"the matrix (|A G A x - A x| / |A x| = {err:.1e}); its null-pivot count is wrong. Use the "
+                f"default method cross_sinvert, or change -{opts.prefix}mumps_null_rtol")
+        with timer("null_spaces"):
+            p = d_mumps + 4
+            X = _random_block(n, p, 11)
+            NR = _orthonormal(X - solve_block(_apply(A, X)))
+            Y = _random_block(n, p, 13)
+            NL = _orthonormal(Y - solve_block(_apply(A, Y, transpose=True), transpose=True))
+            # keep the directions the projectors really produced (the rest is rounding)
+            sR, WR, _ = _rayleigh_ritz(A, NR)
+            sL, WL, _ = _rayleigh_ritz(A, NL, transpose=True)
+            NR = WR[:, sR < knobs["null_rtol"] * smax]
+            NL = WL[:, sL < knobs["null_rtol"] * smax]
+        want = min(max(1, nev - NR.shape[1]) + 2, n - NR.shape[1])
+        with timer("lanczos"):
+            ctx = _PseudoInverse(ksp, NR, NL, r0, r1, comm)
+            S = PETSc.Mat().createPython(A.getSizes(), ctx, comm=A.getComm())
+            S.setUp()
+            svd = SLEPc.SVD().create(A.getComm())
+            svd.setOperators(S)
+            svd.setOptionsPrefix(opts.prefix + "pinv_")
+            svd.setWhichSingularTriplets(SLEPc.SVD.Which.LARGEST)
+            svd.setDimensions(nsv=want)
+            with opts.inserted():
+                svd.setFromOptions()
+                svd.solve()
+            reason, nconv, its = svd.getConvergedReason(), svd.getConverged(), svd.getIterationNumber()
+            info["its"] += its
+            if reason < 0 or nconv < want:
+                svd.destroy()
+                S.destroy()
+                raise SpectrumError(
+                    f"lu_pinv: Lanczos on the pseudo-inverse stopped with reason {reason} after {its} iterations, "
+                    f"{nconv} of {want} triplets converged (see -{opts.prefix}pinv_svd_converged_reason, "
+                    f"-{opts.prefix}pinv_svd_max_it, -{opts.prefix}pinv_svd_ncv)")
+            u, v = S.createVecs()
+            Ua = np.empty((n, nconv))
+            Va = np.empty((n, nconv))
+            for i in range(nconv):
+                svd.getSingularTriplet(i, u, v)
+                # A^+ = V S^-1 U^T: its left vectors (u) are the right vectors of A and vice versa
+                Va[:, i] = _gather(u)
+                Ua[:, i] = _gather(v)
+            info["pinv_solves"] = ctx.solves
+            svd.destroy()
+            S.destroy()
+        state["V"] = np.hstack([NR, Va])
+        state["U"] = np.hstack([NL, Ua])
+
+    def right(nev):
+        compute(nev)
+        return state["V"]
+
+    def left(nev):
+        return state["U"]
+
+    def cleanup():
+        x.destroy()
+        y.destroy()
+        ksp.destroy()
+    return right, (left if want_left else None), info, cleanup
+
+
+_BUILDERS = {"cross_sinvert": _cross_sinvert, "cyclic_sinvert": _cyclic_sinvert, "lu_pinv": _lu_pinv}
 for _m in METHODS:
     _BUILDERS.setdefault(_m, _slepc_svd)
 
@@ -594,6 +888,8 @@ def mumps_null_pivots(A, rtol: float, prefix: str, timer=None) -> int:
         ksp.setUp()
         if timer is not None:
             timer.t["mumps_lu"] = time.perf_counter() - t0
+            entries = int(F.getMumpsInfog(29))  # negative: in millions
+            timer.t["factor_entries"] = float(-entries * 1e6 if entries < 0 else entries)
         return int(F.getMumpsInfog(28))
     except PETSc.Error as exc:
         raise SpectrumError(f"MUMPS null-pivot factorisation failed: {exc}") from exc
@@ -602,6 +898,17 @@ def mumps_null_pivots(A, rtol: float, prefix: str, timer=None) -> int:
 
 
 # --------------------------------------------------------------------------- driver
+
+def _is_symmetric(A, smax: float) -> bool:
+    """A == A^T up to rounding (k is symmetric while no contact slides)."""
+    PETSc = _PETSc()
+    At = A.transpose(PETSc.Mat())
+    try:
+        At.axpy(-1.0, A)
+        return At.norm(PETSc.NormType.FROBENIUS) <= 1e-14 * smax * math.sqrt(A.getSize()[0])
+    finally:
+        At.destroy()
+
 
 def _null_count(values: np.ndarray, smax: float, rtol: float) -> int:
     return int(np.count_nonzero(values < rtol * smax))
@@ -615,12 +922,37 @@ def smallest_singular_triplets(A, nsv: int = 10, comm=None, options_prefix: str 
     """The ``nsv`` smallest singular triplets of the square PETSc AIJ Mat ``A``.
 
     ``A`` may live on any communicator (``comm`` is only checked against it).
+    ``method`` (else ``-<prefix>method``, else ``auto``) is one of
+    :data:`METHODS`; ``auto`` runs ``lu_pinv`` and, if that fails its checks,
+    ``cross_sinvert`` (the reason is kept in ``details["fallback"]``).
     ``parameters`` override the method's default PETSc options (names
     relative to ``options_prefix``); entries in the options database under
     the prefix override both. Raises :class:`SpectrumError` when the solve
     does not converge or fails its residual checks, and ``ValueError`` for an
     unknown method or a bad argument.
     """
+    kw = dict(comm=comm, options_prefix=options_prefix, want_left=want_left, parameters=parameters,
+              null_rtol=null_rtol, mumps_check=mumps_check, time_limit=time_limit)
+    if method is None:
+        method = _knob(SolverOptions(options_prefix, {}), "method", None) or DEFAULT_METHOD
+    if method != "auto":
+        return _smallest(A, nsv, method=method, **kw)
+    t0 = time.perf_counter()
+    try:
+        return _smallest(A, nsv, method="lu_pinv", **kw)
+    except SpectrumError as first:
+        try:
+            res = _smallest(A, nsv, method="cross_sinvert", **kw)
+        except SpectrumError as second:
+            raise SpectrumError(f"auto: lu_pinv failed ({first}); cross_sinvert failed too ({second})") from second
+        res.details["fallback"] = f"lu_pinv failed: {first}"
+        res.solver = "auto -> " + res.solver
+        res.wall_time = time.perf_counter() - t0
+        return res
+
+
+def _smallest(A, nsv, comm, options_prefix, method, want_left, parameters, null_rtol, mumps_check,
+              time_limit) -> SpectrumResult:
     t_start = time.perf_counter()
     PETSc = _PETSc()
     if comm is not None:
@@ -633,10 +965,8 @@ def smallest_singular_triplets(A, nsv: int = 10, comm=None, options_prefix: str 
         raise ValueError(f"the matrix must be square, got {m} x {n}")
     if not (isinstance(nsv, (int, np.integer)) and nsv >= 1):
         raise ValueError(f"nsv={nsv!r}: must be a positive integer")
-    base = SolverOptions(options_prefix, {})
-    method = method if method is not None else _knob(base, "method", None) or DEFAULT_METHOD
     if method not in METHODS:
-        raise ValueError(f"unknown singular-value method {method!r}; choose one of {', '.join(METHODS)}")
+        raise ValueError(f"unknown singular-value method {method!r}; choose one of auto, {', '.join(METHODS)}")
     opts = SolverOptions(options_prefix, METHODS[method], parameters)
     knobs = {name: _knob(opts, name, None) for name in _KNOBS if name != "method"}
     if null_rtol is not None:
@@ -675,7 +1005,9 @@ def smallest_singular_triplets(A, nsv: int = 10, comm=None, options_prefix: str 
             U = P.copy()
             small = np.flatnonzero(sig < pair_tol)
             if small.size:
-                Ul = left(nev)
+                # a symmetric A has the right vectors as left ones (up to the sign that the
+                # pairing below fixes), which saves the A A^T solve
+                Ul = Vr[:, small] if _is_symmetric(A, smax) else left(small.size)
                 if Ul is None or Ul.shape[1] < small.size:
                     raise SpectrumError(f"{method}: the left singular subspace has fewer vectors "
                                         f"({0 if Ul is None else Ul.shape[1]}) than there are null or tiny "
@@ -711,13 +1043,15 @@ def smallest_singular_triplets(A, nsv: int = 10, comm=None, options_prefix: str 
                 f"{knobs['residual_rtol']:.1e} sigma_max; the triplets are not trustworthy "
                 + _HINT.format(p=opts.prefix))
     except PETSc.Error as exc:
-        raise SpectrumError(f"{method}: PETSc/SLEPc error during the solve: {exc} "
+        lines = [ln.strip("[0123456789] ") for ln in str(exc).splitlines()]
+        what = next((ln for ln in reversed(lines) if ln and " at ./" not in ln and "() at " not in ln), "")
+        raise SpectrumError(f"{method}: PETSc/SLEPc error {exc.ierr} during the solve: {what} "
                             + _HINT.format(p=opts.prefix)) from exc
     finally:
         cleanup()
 
-    null_mumps = None
-    if knobs["mumps_check"]:
+    null_mumps = info.get("null_dim_mumps")  # lu_pinv factors A with null-pivot detection anyway
+    if knobs["mumps_check"] and null_mumps is None:
         with timer("mumps_check"):
             null_mumps = mumps_null_pivots(A, knobs["mumps_null_rtol"], options_prefix, timer)
     opts.warn_unused(ignore=())
@@ -728,7 +1062,8 @@ def smallest_singular_triplets(A, nsv: int = 10, comm=None, options_prefix: str 
         values=sig, right=Vr, left=U, residuals=residuals, sigma_max=smax, null_rtol=knobs["null_rtol"],
         null_dim=null_dim, null_dim_mumps=null_mumps, converged=True, solver=solver,
         wall_time=time.perf_counter() - t_start, nsv_requested=int(nsv), n_iterations=info["its"],
-        method=method, options=effective, timings=dict(timer.t), grown=grown)
+        method=method, options=effective, timings=dict(timer.t), grown=grown,
+        details={k: v for k, v in info.items() if k != "its"})
 
 
 def dense_singular_triplets(A_dense, nsv: int = 10, null_rtol: float = NULL_RTOL) -> SpectrumResult:
