@@ -17,7 +17,7 @@ demo: setup
 # serial suite, then the MPI tests under two ranks; either failing fails `make test`
 test: setup
 	$(PY) -m pytest -q -p no:cacheprovider
-	$(MPIRUN) -n 2 $(PY) -m mpi4py -m pytest -q -p no:cacheprovider -m mpi tests
+	$(MPIRUN) -n 2 $(PY) -m mpi4py -m pytest -q -p no:cacheprovider --color=no -m mpi tests
 
 bench: setup
 	$(PY) -m granfail bench dem
