@@ -135,3 +135,14 @@ def test_compression_is_extended_until_the_box_is_jammed():
     _, rep = prepare(p, PreparationProtocol(compress_time=1.0, settle_time=1.0, max_compress_time=40.0))
     assert rep.jammed and 1.5 < rep.compress_time_used < 40.0
     assert 2 * rep.n_contacts / 256 > 3.0
+
+
+def test_loading_on_past_failure_keeps_one_set_of_pre_failure_snapshots():
+    p = SceneParams(n=16, seed=0)
+    state, _ = prepare(p, FAST_PREP)
+    proto = LoadingProtocol(rate=1.28e-2, t_max=400.0, stop_at_failure=False, pre_failure_snapshots=3)
+    res = load(state, p, proto)
+    assert res.failure_detected and res.stopped_because == "failure detected, t_max reached"
+    labels = [lab for lab, _, _ in res.snapshots]
+    assert 1 <= labels.count("pre_failure") <= 3
+    assert res.series["time"][-1] == pytest.approx(400.0, abs=0.1)

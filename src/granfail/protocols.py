@@ -327,6 +327,7 @@ def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingP
     logs, snapshots = [], []
     stop_step, why = last_step, "t_max reached"
     steps_done = 0
+    failure_handled = False
 
     def sample():
         obs = observables(state, params, kp, t0, ref)
@@ -367,7 +368,8 @@ def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingP
             ring.append(state.copy())
         if k % snap_every == 0:
             snapshot("periodic")
-        if detector.update(obs["time"], obs["ekin"], obs["eps_d"]) and stop_step == last_step:
+        if detector.update(obs["time"], obs["ekin"], obs["eps_d"]) and not failure_handled:
+            failure_handled = True
             tf = detector.failure_time
             if protocol.stop_at_failure:
                 # the tail counts from the failure time, not from its confirmation
