@@ -1,4 +1,4 @@
-"""The ``granfail`` command: ``run``, ``analyze``, ``bench``.
+"""The ``granfail`` command: ``run``, ``resume``, ``analyze``, ``bench``.
 
 Arguments that start with ``-granfail_`` (or any other single-dash PETSc
 option) are left for the PETSc options database, as in the slepc4py demos:
@@ -279,7 +279,9 @@ def cmd_bench(args) -> int:
 
 
 def build_parser():
-    p = argparse.ArgumentParser(prog="granfail", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="granfail", description="What triggers failure in frictional granular "
+                                "packings: a 2D DEM in a biaxial box, and the stiffness-matrix analysis of its "
+                                "packings with PETSc/SLEPc (Welker & McNamara, PRE 79, 061305).")
     from . import __version__
     p.add_argument("--version", action="version", version=f"granfail {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
