@@ -79,6 +79,9 @@ def test_state_file_roundtrip(tmp_path, prepared16):
     _, state, _ = prepared16
     save_state(str(tmp_path / "s.h5"), state)
     assert load_state(str(tmp_path / "s.h5")).equal(state)
+    save_state(str(tmp_path / "a.h5"), state, prep_time=1.5, note="x")
+    back, attrs = load_state(str(tmp_path / "a.h5"), with_attrs=True)
+    assert back.equal(state) and attrs["prep_time"] == 1.5 and attrs["note"] == "x"
 
 
 def test_loading_to_failure_is_detected_and_recorded(tmp_path):

@@ -220,7 +220,7 @@ def _text(rep: dict) -> str:
               f"v_th k v_th / v_th v_th: {_fmt(m.get('vthkvth_over_vthvth'))}",
               f"Delta (Eq. 18): {_fmt(m['delta'])}  k_micro (35): {_fmt(m['k_micro'])}  "
               f"k_micro (36): {_fmt(m.get('k_micro_nkn'))}  k_macro (34): {_fmt(m['k_macro'])}",
-              f"overlap of v with nontrivial null modes: "
+              "overlap of v with nontrivial null modes: "
               + (" ".join(f"{o:.3f}" for o in m["null_overlaps"]) if m.get("null_overlaps") else "none"),
               f"wall time: {rep['wall_time']:.3f} s on {rep['ranks']} rank(s)"]
     return "\n".join(lines)

@@ -19,8 +19,6 @@ import statistics
 import sys
 import time
 
-import numpy as np
-
 from .kernel import Stepper
 from .params import SceneParams
 from .protocols import LoadingProtocol, PreparationProtocol, load, loading_kernel_params, prepare

@@ -81,32 +81,27 @@ SLOW_RUN = 5.0                # seconds; a run slower than this is not repeated
 
 def _cache_path(cache_dir: Path, n: int, seed: int) -> Path:
     tag = "_".join(f"{k}{v:g}" for k, v in bench_preparation(n).items())
-    return cache_dir / f"packing_n{n}_seed{seed}_{tag}.npz"
+    return cache_dir / f"packing_n{n}_seed{seed}_{tag}.h5"
 
 
 def load_packing(n: int, seed: int, cache_dir: Path, log=print):
     """The benchmark packing of n grains (prepared once, then read from the cache)."""
     from .params import SceneParams
     from .protocols import PreparationProtocol, prepare
-    from .scene import State
+    from .recording import load_state, save_state
 
     path = _cache_path(cache_dir, n, seed)
     params = SceneParams(n=n, seed=seed)
     if path.exists():
-        data = np.load(path)
-        kw = {k: data[k] for k in State.ARRAYS}
-        state = State(**kw, time=float(data["time"]), step=int(data["step"]))
-        return state, params, {"cached": True, "prep_time": float(data["prep_time"]), "path": str(path),
-                               "protocol": bench_preparation(n), "kinetic_energy": float(data["ke"])}
+        state, attrs = load_state(str(path), with_attrs=True)
+        return state, params, {"cached": True, "prep_time": float(attrs["prep_time"]), "path": str(path),
+                               "protocol": bench_preparation(n), "kinetic_energy": float(attrs["ke"])}
     log(f"# preparing N={n} (seed {seed}, shortened protocol {bench_preparation(n)}) ...")
     t0 = time.perf_counter()
     state, report = prepare(params, PreparationProtocol(**bench_preparation(n)))
     prep = time.perf_counter() - t0
     cache_dir.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **{k: getattr(state, k) for k in State.ARRAYS}, time=state.time, step=state.step,
-             prep_time=prep, ke=report.ke_after_settling)
-    os.replace(tmp, path)
+    save_state(str(path), state, prep_time=prep, ke=report.ke_after_settling)
     log(f"# prepared N={n} in {prep:.1f} s (kinetic energy {report.ke_after_settling:.2e}), cached in {path}")
     return state, params, {"cached": False, "prep_time": prep, "path": str(path), "protocol": bench_preparation(n),
                            "kinetic_energy": float(report.ke_after_settling)}

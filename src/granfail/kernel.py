@@ -13,7 +13,7 @@ therefore whole trajectories do not depend on when rebuilds happen.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 

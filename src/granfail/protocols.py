@@ -19,7 +19,7 @@ from .contacts import FRICTIONLESS, STICKING, EventLog
 from .kernel import DAMP_CENTRE_OF_MASS, DAMP_GRAINS, DAMP_NONE, KernelParams, Stepper
 from .params import ParameterError, SceneParams
 from .recording import Series, observables
-from .scene import BOTTOM, LEFT, RIGHT, TOP, State, initial_state
+from .scene import BOTTOM, TOP, State, initial_state
 
 __all__ = ["PreparationProtocol", "PreparationReport", "prepare", "FailureCriterion", "LoadingProtocol",
            "LoadResult", "load", "loading_kernel_params", "switch_friction_on"]

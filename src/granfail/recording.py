@@ -23,11 +23,11 @@ from __future__ import annotations
 import datetime
 import json
 import os
-from dataclasses import asdict
 
 import numpy as np
 
 from .contacts import OPEN, EventLog, find_rattlers, is_sliding
+from .kernel import wall_applied_force
 from .params import SceneParams, from_mapping
 from .scene import BOTTOM, LEFT, RIGHT, TOP, State
 
@@ -74,8 +74,6 @@ class Series:
 
 def observables(state: State, params: SceneParams, kp, t_start: float, ref_box) -> dict:
     """One sample of every series in :data:`SERIES` for the current state."""
-    from .kernel import wall_applied_force
-
     lx, ly = state.box_lengths()
     lx0, ly0 = ref_box
     fx = wall_applied_force(kp, LEFT, state.time)
@@ -307,11 +305,14 @@ class RunFile:
         return self.snapshot(best)
 
 
-def save_state(path: str, state: State) -> None:
-    """Write one State to a small HDF5 file (atomically), e.g. a cached packing."""
+def save_state(path: str, state: State, **attrs) -> None:
+    """Write one State to a small HDF5 file (atomically), e.g. a cached packing;
+    ``attrs`` (numbers, strings) are stored beside it."""
     h5py = _h5py()
     tmp = os.fspath(path) + ".part"
     with h5py.File(tmp, "w") as f:
+        for k, v in attrs.items():
+            f.attrs[k] = v
         f.attrs["format"] = "granfail-state"
         f.attrs["time"] = state.time
         f.attrs["step"] = state.step
@@ -320,12 +321,14 @@ def save_state(path: str, state: State) -> None:
     os.replace(tmp, path)
 
 
-def load_state(path: str) -> State:
-    """Read a State written by :func:`save_state`."""
+def load_state(path: str, with_attrs: bool = False):
+    """Read a State written by :func:`save_state` (and its attrs, if asked)."""
     h5py = _h5py()
     if not os.path.exists(path):
         raise RunFileError(f"{path}: no such state file")
     with h5py.File(path, "r") as f:
         if f.attrs.get("format") != "granfail-state":
             raise RunFileError(f"{path}: not a granfail state file")
-        return State(**{k: f[k][()] for k in State.ARRAYS}, time=float(f.attrs["time"]), step=int(f.attrs["step"]))
+        state = State(**{k: f[k][()] for k in State.ARRAYS}, time=float(f.attrs["time"]),
+                      step=int(f.attrs["step"]))
+        return (state, dict(f.attrs)) if with_attrs else state

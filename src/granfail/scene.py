@@ -184,7 +184,7 @@ def tile_state(state: State, nx: int, ny: int) -> State:
     rep = lambda a: np.concatenate([a] * k)  # noqa: E731
     pos = np.concatenate([state.pos + s for s in shift])
     off = np.repeat(np.arange(k) * n, state.contact_i.size).astype(np.int32)
-    keep_w, wg, ww, ws, wf = [], [], [], [], []
+    wg, ww, ws, wf = [], [], [], []
     for t, (ix, iy) in enumerate(tiles):
         w = state.wall_contact_wall
         outer = ((w == LEFT) & (ix == 0)) | ((w == RIGHT) & (ix == nx - 1)) | \

@@ -541,8 +541,6 @@ def _complete_subspace(A, eps, V: np.ndarray, smax: float, null_rtol: float, tra
 
 def _cyclic_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
     """Right and left subspaces from the eigenvectors of H = [[0, A], [A^T, 0]]."""
-    PETSc = _PETSc()
-    n = A.getSize()[0]
     with timer("form"):
         H, layout = _cyclic_matrix(A)
     target = -knobs["target_rtol"] * smax
