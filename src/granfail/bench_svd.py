@@ -25,7 +25,7 @@ only the residual kinetic energy is higher (5e-4 ... 4e-2 instead of
 ~1e-20), which does not matter for timing the linear algebra. All contacts
 stick right after preparation, so these k are symmetric (the nonsymmetric
 case is covered by the tests). Packings are cached in ``scaling/cache/``
-(``.npz``; git-ignored).
+(granfail state files, ``.h5``; git-ignored).
 
 Run as ``python scaling/bench_svd.py`` or ``granfail bench svd`` (both call
 :func:`main`), e.g. ``--n-list 16,64,256 --repeat 3``. PETSc options after
