@@ -146,7 +146,7 @@ def test_nearly_singular_is_not_null(method):
 def test_null_space_larger_than_request_grows(method):
     d = np.concatenate([np.zeros(13), np.arange(1.0, 40.0)])
     res = smallest_singular_triplets(to_mat(np.diag(d[::-1].copy())), 4, method=method)
-    assert res.grown or method == "lu_pinv"  # lu_pinv finds the whole null space in one pass
+    # the request (4) is smaller than the null space (13): the answer is not capped by it
     assert res.null_dim == 13
     assert len(res.values) >= 14 and res.values[13] == pytest.approx(1.0, rel=1e-12)
 

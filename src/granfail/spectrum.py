@@ -34,11 +34,38 @@ the same as symmetric.
    still separates the zero and tiny eigenvalues (``~1e12 / sigma_max^2``)
    from the rest by orders of magnitude. A shift of exactly 0 would factor a
    singular matrix.
-2b. Completion (:func:`_complete_subspace`): one more inverse-iteration step
-   on the EPS vectors (null part projected out) and a random block after two
-   steps, doubled until it adds no further null direction: Krylov-Schur,
-   started from one vector, misses members of a repeated zero (measured: 9
-   of 13 on a diagonal matrix).
+2b. The null/tiny group (:func:`_small_subspace`): the Ritz vectors of the
+   EPS vectors with ``sigma < 1e-6 sigma_max`` (eigenvalues of the inverted
+   operator within a factor ~2 of its largest, ``1/|tau|``), joined by a
+   random block after two inverse-iteration steps, doubled until it adds no
+   further null direction: Krylov-Schur, started from one vector, misses
+   members of a repeated zero (measured: 9 of 13 on a diagonal matrix).
+2c. The rest (:func:`_deflated_subspace`): a second Krylov-Schur solve on
+   ``P (B - tau I)^{-1} P`` with ``P`` the orthogonal projector off that
+   group (same factorisation, same ``eps_*`` options), then one
+   inverse-iteration step with the group projected out. Why (measured on
+   ``diag(0, 3, 0, 1, 0, 2, 5, 4, 6 ... 29)``): a Krylov method loses, in
+   every Gram-Schmidt step, ~eps times the norm of the operator in every
+   direction, and the inverted operator's norm is ``1/|tau| = 1.2e9`` here;
+   relative to a wanted eigenvalue ``1/sigma_i^2`` of it that is
+   ``eps sigma_i^2 / |tau|`` (4e-6 for sigma = 4). The undeflated EPS
+   vectors of sigma = 1 ... 4 had components 1e-8 ... 1.8e-6 outside their
+   own coordinate, the size and pattern depending on the BLAS kernel
+   (OPENBLAS_CORETYPE Prescott, Sandybridge, Haswell, SkylakeX: worst 8.8e-7,
+   1.8e-6, 1.7e-6, 1.3e-6; their orthonormality was 1e-15, so the
+   orthonormalisation in numpy was not the cause). After Rayleigh-Ritz the
+   residuals were 2.3e-9 ... 3.8e-8 sigma_max, so the check below failed
+   or passed depending on the CPU. With the group deflated the Krylov
+   vectors are accurate to 1e-12 ... 1e-16 on every kernel. The polishing
+   step is needed because the left residual of a nonzero triplet is
+   ``|A^T u - sigma v| = |(B - sigma^2) v| / sigma``: a component c_j of v
+   along a large sigma_j (what the stopping test, relative to the inverted
+   eigenvalue, leaves) costs ``c_j sigma_j^2 / sigma``; the step multiplies
+   c_j by ``(sigma^2 - tau) / (sigma_j^2 - tau)``, which brings the term down
+   to the rounding of one backward-stable solve, ~eps sigma_max^2 / sigma.
+   Measured after the change: 1e-16 sigma_max on the diagonal matrix, 4e-13
+   on the loaded N = 64 k_tot and 1e-13 on N = 16 packings, on all four
+   kernels (before: up to 1.2e-8 on N = 16, i.e. failing).
 3. Rayleigh-Ritz with A itself on that subspace ``V``:
    the thin SVD ``A V = P S Q^T`` gives ``sigma_i = S_i``, ``v_i = V Q_i``
    and, for sigma clearly nonzero, ``u_i = P_i = A v_i / sigma_i``. The
@@ -47,11 +74,7 @@ the same as symmetric.
    null vector and a sigma = 1e-7 sigma_max vector), but the subspace they
    span is accurate to ~eps sigma_max^2 / sigma_{k+1}^2 and the projection
    undoes the mixing. So sigma is never the square root of a tiny
-   eigenvalue. Limitation (measured): the Krylov vectors of the inverted
-   operator carry rounding errors ~eps / |tau| relative to its huge null
-   eigenvalues, so the vectors of the largest wanted values, when an
-   unwanted value is close (N = 16: 0.0472 vs 0.0490 sigma_max), keep
-   residuals ~1e-9 sigma_max; values are still exact to 1e-14.
+   eigenvalue.
 4. Left vectors of null or tiny singular values cannot come from
    ``A v / sigma``; they come from the same procedure applied to
    ``C = A A^T`` (skipped when A is symmetric: then they are the right
@@ -62,6 +85,41 @@ Checks (all methods): both residuals ``|A v - sigma u|`` and
 ``|A^T u - sigma v|`` must be below ``residual_rtol * sigma_max`` (default
 1e-8); the solver's converged reason must be positive and it must return as
 many pairs as requested. Otherwise :class:`SpectrumError` is raised.
+
+Error bounds (what a returned result guarantees; the tests assert these).
+Let ``r1_i = |A v_i - sigma_i u_i|``, ``r2_i = |A^T u_i - sigma_i v_i|``
+(unit, orthonormal ``u_i``, ``v_i``), ``rho_i = max(r1_i, r2_i)`` and let
+sigma_j denote the exact singular values.
+
+(B1) residual: ``rho_i <= residual_rtol * sigma_max`` (the check above;
+     ``sigma_max`` is the power-iteration estimate, a lower bound of the
+     true one, so the bound is conservative).
+(B2) values: ``y = (u; v) / sqrt(2)`` has residual ``<= rho_i`` for the
+     symmetric ``H = [[0, A], [A^T, 0]]`` (eigenvalues ``+-sigma_j``), so a
+     singular value lies within ``rho_i`` of sigma_i. Outside the null/tiny
+     group ``u_i = A v_i / sigma_i``, so ``sigma_i = u_i^T A v_i`` is the
+     Rayleigh quotient of y and, by the Kato-Temple inequality,
+     ``|sigma_i - sigma_j| <= rho_i^2 / delta_i`` with ``delta_i`` the
+     distance from sigma_i to the other eigenvalues of H (at least
+     ``min(min_{j' != j} |sigma_i - sigma_j'|, sigma_i)``). Computing the
+     value adds rounding of ``n eps sigma_max`` (one product with A).
+(B3) vectors: for a group G of triplets (the null ones, or one simple
+     triplet) Wedin's sin-theta theorem bounds the largest principal
+     angle between ``span(v_G)`` and the exact right singular subspace, and
+     between ``span(u_G)`` and the left one, by
+     ``sqrt(sum_G r1^2 + r2^2) / delta_G``: for the lowest group
+     ``delta_G = sigma_next - max_G sigma_i`` (the first exact value above
+     the group), for one simple triplet
+     ``delta_i = min(min_{j' != j} |sigma_i - sigma_j'|, sigma_i)``.
+     With (B1) that is ``sqrt(2 |G|) residual_rtol sigma_max / delta_G``
+     at worst.
+(B4) null dimension: the values counted as null are below
+     ``null_rtol * sigma_max``; by (B2) each lies within ``rho_i`` of an
+     exact singular value.
+What the methods achieve in practice (measured, not guaranteed):
+``rho_i`` ~ 1e-16 ... 1e-13 sigma_max for ``lu_pinv`` and
+``cross_sinvert``, ~1e-11 ... 1e-10 sigma_max for ``cyclic_sinvert``, on every
+OpenBLAS kernel.
 
 Null dimension: the number of ``sigma < null_rtol * sigma_max`` with
 ``null_rtol = 1e-10`` (``-granfail_svd_null_rtol``). Measured on the DEM
@@ -103,8 +161,13 @@ Methods (``method`` argument or ``-granfail_svd_method``):
 ``auto`` (default), ``lu_pinv``, ``cross_sinvert``  as above.
 ``cyclic_sinvert``  EPS on ``H = [[0, A], [A^T, 0]]`` (eigenvalues
     ``+-sigma``), shift-and-invert at ``-target_rtol sigma_max`` with a MUMPS
-    symmetric-indefinite factorisation; no squaring, but a Krylov method on H
-    can miss members of a repeated zero eigenvalue.
+    symmetric-indefinite factorisation, then one inverse-iteration step on
+    the eigenvectors outside the null/tiny group (that group projected out);
+    no squaring, but a Krylov method on H can miss members of a repeated zero
+    eigenvalue. The step is needed for the same reason as in 2c: without
+    it the components the stopping test leaves along large sigma_j gave
+    left residuals up to 2.3e-8 sigma_max on the loaded N = 64 k_tot,
+    depending on the BLAS kernel (1e-10 or less with it).
 ``svd_cross``, ``svd_cyclic``, ``svd_lanczos``, ``svd_trlanczos``  SLEPc's
     SVD solvers with ``SVD_SMALLEST`` and no spectral transformation (naive).
 ``svd_cross_sinvert0``  SLEPc's cross solver, explicit matrix,
@@ -418,13 +481,26 @@ def _eps_smallest(M, nev: int, target: float, opts: SolverOptions, time_limit: f
     return vals[order], vecs[:, order], its, eps
 
 
+def _project_out(a: np.ndarray, Z: np.ndarray | None, comm) -> None:
+    """``a -= Z (Z^T a)`` in place, twice (one classical Gram-Schmidt pass loses digits when ``a`` is
+    mostly along Z). ``a`` and ``Z`` are the local rows; the inner products are summed over ``comm``."""
+    if Z is None:
+        return
+    for _twice in range(2):
+        c = Z.T @ a
+        if comm.Get_size() > 1:
+            c = comm.allreduce(c)
+        a -= Z @ c
+
+
 def _inverse_steps(eps, X: np.ndarray, steps: int, deflate: np.ndarray | None = None) -> np.ndarray:
     """``steps`` applications of the EPS's ST, (M - tau I)^{-1}, to the columns of X (normalised).
 
     Reuses the factorisation of the finished EPS solve. ``deflate`` (an
-    orthonormal, replicated basis) is projected out after every step: the
-    step multiplies null components by ~1/|tau|, so a 1e-10 trace of them
-    would otherwise dominate the vector and cancellation would cost digits.
+    orthonormal, replicated basis) is projected out before and after every
+    step: the step multiplies null components by ~1/|tau|, so a 1e-10 trace
+    of them would otherwise dominate the vector and cancellation would cost
+    digits.
     """
     st = eps.getST()
     x, y = eps.getOperators()[0].createVecs()
@@ -435,14 +511,9 @@ def _inverse_steps(eps, X: np.ndarray, steps: int, deflate: np.ndarray | None = 
     for j in range(X.shape[1]):
         x.setArray(X[r0:r1, j])
         for _ in range(steps):
+            _project_out(x.getArray(), Z, comm)
             st.apply(x, y)
-            if Z is not None:
-                a = y.getArray()
-                for _twice in range(2):
-                    c = Z.T @ a
-                    if comm.Get_size() > 1:
-                        c = comm.allreduce(c)
-                    a -= Z @ c
+            _project_out(y.getArray(), Z, comm)
             y.normalize()
             y.copy(x)
         out[:, j] = _gather(x)
@@ -451,9 +522,105 @@ def _inverse_steps(eps, X: np.ndarray, steps: int, deflate: np.ndarray | None = 
     return out
 
 
+class _DeflatedInverse:
+    """Shell operator ``P (M - tau I)^{-1} P`` with ``P = I - Z Z^T``, on a finished EPS's factorisation.
+
+    Its eigenpairs are those of ``(M - tau I)^{-1}`` on the orthogonal
+    complement of span(Z) (and 0 on span(Z)): a Krylov method on it never
+    sees the huge eigenvalues ``~1/|tau|`` of the null/tiny subspace Z, so
+    its rounding errors scale with the largest *remaining* eigenvalue.
+    """
+
+    def __init__(self, st, Z: np.ndarray, r0: int, r1: int, comm):
+        self.st, self.Z, self.comm = st, (Z[r0:r1] if Z.shape[1] else None), comm
+        self.solves = 0
+
+    def mult(self, mat, x, y):
+        t = x.copy()
+        _project_out(t.getArray(), self.Z, self.comm)
+        self.st.apply(t, y)
+        _project_out(y.getArray(), self.Z, self.comm)
+        t.destroy()
+        self.solves += 1
+
+
+def _eps_deflated(eps, Z: np.ndarray, nev: int, opts: SolverOptions, time_limit: float):
+    """The ``nev`` eigenpairs of M nearest the target of ``eps`` orthogonal to span(Z) (orthonormal).
+
+    Krylov-Schur on :class:`_DeflatedInverse` (same factorisation as ``eps``,
+    same ``-<prefix>eps_*`` options; the spectral transformation is already
+    inside the operator, so the solver itself runs without one). Returns
+    (eigenvalues of M ascending, replicated eigenvectors, iterations).
+
+    SLEPc's own deflation space (EPSSetDeflationSpace) is not used: it also
+    attaches to the ST's linear solver, as a null space, every deflation vector
+    z with ``|(M - tau I) z| < 1e-8`` (an absolute test), which then changes
+    later solves on the same factorisation, e.g. the completion steps.
+    """
+    SLEPc, PETSc = _SLEPc(), _PETSc()
+    M = eps.getOperators()[0]
+    n = M.getSize()[0]
+    room = n - Z.shape[1]
+    nev = min(nev, room)
+    if nev <= 0:
+        return np.empty(0), np.empty((n, 0)), 0
+    tau = eps.getTarget().real
+    x = M.createVecRight()
+    r0, r1 = x.getOwnershipRange()
+    comm = x.getComm().tompi4py()
+    ctx = _DeflatedInverse(eps.getST(), Z, r0, r1, comm)
+    S = PETSc.Mat().createPython(M.getSizes(), ctx, comm=M.getComm())
+    S.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+    S.setUp()
+    ed = SLEPc.EPS().create(M.getComm())
+    try:
+        ed.setOperators(S)
+        ed.setProblemType(SLEPc.EPS.ProblemType.HEP)
+        ed.setOptionsPrefix(opts.prefix)
+        if time_limit > 0:
+            ed.setStoppingTest(_time_limit_stop(time_limit, SLEPc, "eps"))
+        ed.setDimensions(nev=nev, ncv=min(room, max(2 * nev, nev + 15)))
+        # a start vector orthogonal to Z (the same on any number of ranks)
+        x.setArray(_random_block(n, 1, 5)[r0:r1, 0])
+        _project_out(x.getArray(), ctx.Z, comm)
+        ed.setInitialSpace([x])
+        with opts.inserted():
+            ed.setFromOptions()
+            # the options of the method configure a shift-and-invert ST; the shell operator is
+            # the inverse already: theta = 1 / (lambda - tau) > 0, the wanted ones are the largest
+            ed.getST().setType(SLEPc.ST.Type.SHIFT)
+            ed.getST().setShift(0.0)
+            ed.setWhichEigenpairs(SLEPc.EPS.Which.LARGEST_REAL)
+            ed.solve()
+        reason, nconv, its = ed.getConvergedReason(), ed.getConverged(), ed.getIterationNumber()
+        if reason < 0 or nconv < nev:
+            raise SpectrumError(
+                f"EPS (shift-and-invert at target {tau:.3e}, null/tiny subspace of dimension {Z.shape[1]} "
+                f"deflated) stopped with reason {reason} after {its} iterations with {nconv} of {nev} "
+                "eigenpairs converged " + _HINT.format(p=opts.prefix))
+        theta = np.empty(nconv)
+        vecs = np.empty((n, nconv))
+        for i in range(nconv):
+            theta[i] = ed.getEigenpair(i, x).real
+            vecs[:, i] = _gather(x)
+    finally:
+        ed.destroy()
+        S.destroy()
+        x.destroy()
+    keep = theta > 0
+    lam = tau + 1.0 / theta[keep]
+    order = np.argsort(lam, kind="stable")
+    return lam[order], vecs[:, keep][:, order], its
+
+
 def _random_block(n: int, p: int, seed: int) -> np.ndarray:
     """The same pseudo-random n x p block on every rank (global row order)."""
     return np.random.default_rng(seed).standard_normal((n, p))
+
+
+#: singular values below this times sigma_max form the "null/tiny" group: their eigenvalues of the
+#: inverted operator are within a factor ~2 of the largest, 1/|tau| (tau = -(target_rtol sigma_max)^2)
+_SMALL_RTOL = 1e-6
 
 
 # --------------------------------------------------------------------------- the methods
@@ -474,7 +641,12 @@ def _cross_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
             vals, V, its, state["eps"] = _eps_smallest(B, nev, target, opts, knobs["time_limit"], state["eps"])
         info["its"] += its
         with timer("block_right"):
-            return _complete_subspace(A, state["eps"], V, smax, knobs["null_rtol"], False)
+            Z = _small_subspace(A, state["eps"], V, smax, knobs["null_rtol"], False)
+        with timer("eps_right_deflated"):
+            # at least one value above the null/tiny group, so that the driver sees where it ends
+            Vd, its = _deflated_subspace(state["eps"], Z, max(nev - Z.shape[1], 1), opts, knobs["time_limit"])
+        info["its"] += its
+        return _orthonormal(np.hstack([Z, Vd]))
 
     def left(nev):
         with timer("form"):
@@ -490,7 +662,11 @@ def _cross_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
                                                             state["eps_left"])
         info["its"] += its
         with timer("block_left"):
-            return _complete_subspace(A, state["eps_left"], U, smax, knobs["null_rtol"], True)
+            Z = _small_subspace(A, state["eps_left"], U, smax, knobs["null_rtol"], True)
+        # the driver asks for the left vectors of the null/tiny group only (the others are A v / sigma)
+        Ud, its = _deflated_subspace(state["eps_left"], Z, nev - Z.shape[1], opts, knobs["time_limit"])
+        info["its"] += its
+        return _orthonormal(np.hstack([Z, Ud]))
 
     def cleanup():
         for obj in (state["eps"], state["eps_left"], state["C"], B):
@@ -499,44 +675,54 @@ def _cross_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
     return right, (left if want_left else None), info, cleanup
 
 
-def _complete_subspace(A, eps, V: np.ndarray, smax: float, null_rtol: float, transpose: bool,
-                       seed: int = 20090601) -> np.ndarray:
-    """Make sure span(V) holds the *whole* null/tiny singular subspace.
+def _small_subspace(A, eps, V: np.ndarray, smax: float, null_rtol: float, transpose: bool,
+                    seed: int = 20090601) -> np.ndarray:
+    """Orthonormal basis of the *whole* null/tiny singular subspace (sigma < _SMALL_RTOL sigma_max).
 
     A Krylov method started from one vector finds a repeated eigenvalue one
     member at a time, through rounding errors, and may stop before it has all
-    of them (a diagonal matrix with 13 zeros gives 9). So the EPS vectors get
-    one more inverse-iteration step (which also damps their components along
-    large eigenvalues by ~lambda / lambda_far; the null/tiny part is projected
-    out of the others so that the step does not blow it up) and are joined by ``p`` random
-    vectors after two steps, which by then lie in the null/tiny subspace up
+    of them (a diagonal matrix with 13 zeros gives 9). So the null/tiny Ritz
+    vectors of the EPS vectors are joined by ``p`` random vectors after two
+    inverse-iteration steps, which by then lie in the null/tiny subspace up
     to ~(|tau| / sigma_next^2)^2. If the Rayleigh-Ritz projection then finds
     ``p`` more null values than the EPS vectors alone, the random block may
     still be too small: it is doubled until some random direction stays
-    non-null.
+    non-null. Only the null/tiny Ritz vectors are returned: the random block
+    is poorly converged along larger values.
     """
     n = V.shape[0]
     s0, VV, _ = _rayleigh_ritz(A, V, transpose)
     d0 = _null_count(s0, smax, null_rtol)
-    small = s0 < 1e-6 * smax
-    Z = VV[:, small]
-    V1 = _orthonormal(np.hstack([Z, _inverse_steps(eps, VV[:, ~small], 1, deflate=Z)]))
+    Z = VV[:, s0 < _SMALL_RTOL * smax]
     p = max(4, V.shape[1] // 2)
     while True:
-        p = min(p, n - V1.shape[1])
+        p = min(p, n - Z.shape[1])
         if p <= 0:
-            return V1
+            return Z
         R = _inverse_steps(eps, _random_block(n, p, seed), 2)
-        W = _orthonormal(np.hstack([V1, R]))
+        W = _orthonormal(np.hstack([Z, R]))
         sW, VW, _ = _rayleigh_ritz(A, W, transpose)
         d = _null_count(sW, smax, null_rtol)
         if d - d0 < p or W.shape[1] >= n:
-            # only the null/tiny Ritz vectors of the enlarged space are kept: the random block is
-            # poorly converged along the larger wanted values, and its Ritz vectors near them
-            # would spoil the EPS vectors (Rayleigh-Ritz vectors suffer from nearby Ritz values)
-            return _orthonormal(np.hstack([V1, VW[:, sW < 1e-6 * smax]]))
+            return VW[:, sW < _SMALL_RTOL * smax]
         p *= 2
         seed += 1
+
+
+def _deflated_subspace(eps, Z: np.ndarray, nev: int, opts, time_limit: float):
+    """Eigenvectors for the ``nev`` smallest eigenvalues orthogonal to the null/tiny basis Z, polished.
+
+    :func:`_eps_deflated`, then one inverse-iteration step with Z projected
+    out, which scales the component of a wanted vector (eigenvalue lambda_i)
+    along an unwanted eigenvalue lambda_j by (lambda_i - tau) / (lambda_j - tau):
+    what the Krylov solver's stopping test leaves along the large eigenvalues
+    is damped to the rounding level of one backward-stable solve.
+    Returns (vectors, iterations).
+    """
+    vals, Vd, its = _eps_deflated(eps, Z, nev, opts, time_limit)
+    if Vd.shape[1] == 0:
+        return Vd, its
+    return _inverse_steps(eps, Vd, 1, deflate=Z), its
 
 
 def _cyclic_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
@@ -553,6 +739,12 @@ def _cyclic_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
             vals, Y, its, state["eps"] = _eps_smallest(H, 2 * nev, target, opts, knobs["time_limit"],
                                                        state["eps"])
         info["its"] += its
+        with timer("block_right"):
+            # one inverse-iteration step (null/tiny eigenvectors projected out) damps what the
+            # stopping test leaves along the large eigenvalues of H, by |lambda_i - tau| / |lambda_j - tau|
+            small = np.abs(vals) < _SMALL_RTOL * smax
+            Zh = _orthonormal(Y[:, small])
+            Y = np.hstack([Zh, _inverse_steps(state["eps"], Y[:, ~small], 1, deflate=Zh)])
         state["Y"] = Y
         return Y
 
@@ -997,7 +1189,7 @@ def _smallest(A, nsv, comm, options_prefix, method, want_left, parameters, null_
         if sig.shape[0] < min(int(nsv), n):
             raise SpectrumError(f"{method}: only {sig.shape[0]} of {nsv} singular triplets were obtained "
                                 + _HINT.format(p=opts.prefix))
-        pair_tol = 1e-6 * smax
+        pair_tol = _SMALL_RTOL * smax
         U = None
         if left is not None:
             U = P.copy()
