@@ -1,0 +1,254 @@
+"""Onset of the kinetic-energy rise to failure, and the status change(s) behind it.
+
+The paper finds each trigger "by examining the simulation data at the point
+where the energy starts to grow" (Sec. V E, first paragraph; Sec. IV intro:
+failure is always preceded by one contact status change, at t_trigger).
+This module makes that step mechanical. Every threshold is a field of
+:class:`OnsetCriterion`.
+
+Onset (:func:`find_onset`), on a finely sampled series ``(t, E_kin)``:
+
+1. *Failure and background.* The background is the median of E_kin over
+   ``background_window`` time units ending ``background_gap`` before the
+   failure time ``t_failure``; ``t_failure`` is the first sample after that
+   window with ``E_kin > failure_factor * background`` (the same definition
+   as the loading protocol's failure criterion, 100 times the baseline).
+   The two depend on each other, so they are found as a fixed point: start
+   from a reference time (the ``t_failure`` hint if given, else the time of
+   the largest E_kin), take the background before it, find the first
+   crossing, and repeat with the window placed before that crossing until it
+   no longer moves. No crossing -> status ``"no-failure"``.
+2. *Back to the background.* Walking back from ``t_failure``, ``t_cross`` is
+   the last sample with ``E_kin <= background_factor * background``: the rise
+   after it is uninterrupted, so a bump that came back to the background
+   earlier (a stiffness transition, Sec. IV E, Fig. 8) is left behind. The
+   walk does not go further back than the end of the background window; if
+   E_kin stays above the level over the whole gap, status ``"no-return"``.
+3. *Start of the rise.* From ``t_cross`` the walk continues back over the
+   samples that still rise at a logarithmic rate of at least ``rise_rate``
+   per time unit; where the rise stops is ``t_onset``. On smooth simulation
+   data this is the last quiet sample before the triggering change (the
+   quasi-static background drifts far slower than ``rise_rate``); on noisy
+   data it lies between the true start and ``t_cross``. ``rise_rate=inf``
+   disables the step (``t_onset = t_cross``).
+
+An ambushed transition (Sec. V C, Fig. 15) starts with a slow, oscillating
+rise after a first status change, and a second change starts the
+exponential growth. Which one the onset finds depends on the oscillation: if
+its minima come back to ``background_factor * background``, the onset is at
+the second change; if it stays above that level, the onset is at the start
+of the oscillation, i.e. the first change, which is what the paper calls
+t_trigger in Fig. 15. Raising ``background_factor`` above the oscillation
+moves the onset to the second change.
+
+Trigger (:func:`trigger_events`): the last status change at or before
+``t_onset + lag``. The event that starts the rise happens between the last
+quiet sample and the first rising one, hence ``lag`` should be at least one
+sampling interval. The compound trigger (Sec. V D, Fig. 17) is every change
+within ``compound_window`` before the trigger, the trigger included. Event
+times must be on the clock of the series (the event log of a run counts
+from the start of the simulation, the loading series from the start of
+loading: subtract the loading start time).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+__all__ = ["OnsetCriterion", "Onset", "TriggerEvents", "find_onset", "trigger_events"]
+
+
+@dataclass(frozen=True)
+class OnsetCriterion:
+    """All thresholds of the onset and trigger search (module docstring).
+
+    Times are in the units of the series. The defaults suit the project's
+    runs (t-hat units, E_kin rising ~e^(10..20 t) at failure, samples every
+    0.01-0.05).
+    """
+
+    failure_factor: float = 100.0
+    background_window: float = 20.0
+    background_gap: float = 2.0
+    background_factor: float = 2.0
+    rise_rate: float = 0.5
+    min_background_points: int = 5
+    lag: float = 0.05
+    compound_window: float = 0.05
+    max_iterations: int = 20
+
+    def __post_init__(self):
+        for k in ("background_window", "background_gap", "rise_rate"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and v > 0):
+                raise ValueError(f"{k}={v!r}: must be a positive number")
+        for k in ("lag", "compound_window"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{k}={v!r}: must be a finite number >= 0")
+        if not self.background_factor >= 1:
+            raise ValueError(f"background_factor={self.background_factor!r}: must be >= 1")
+        if not (math.isfinite(self.failure_factor) and self.failure_factor > self.background_factor):
+            raise ValueError(f"failure_factor={self.failure_factor!r}: must be finite and > background_factor")
+        for k in ("min_background_points", "max_iterations"):
+            v = getattr(self, k)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"{k}={v!r}: must be an integer >= 1")
+
+
+@dataclass(frozen=True)
+class Onset:
+    """Result of :func:`find_onset`.
+
+    ``status`` is ``"ok"``, ``"no-failure"`` (E_kin never exceeds
+    ``failure_factor`` times the background; ``t_failure``, ``t_cross`` and
+    ``t_onset`` are NaN) or ``"no-return"`` (the rise does not come back to
+    the background within ``background_gap`` before ``t_failure``;
+    ``t_cross`` and ``t_onset`` are NaN). ``rise_factor`` is the largest
+    E_kin over the background, ``t_peak`` its time; ``index_*`` are sample
+    indices (-1 when undefined).
+    """
+
+    status: str
+    t_onset: float
+    t_cross: float
+    t_failure: float
+    background: float
+    rise_factor: float
+    t_peak: float
+    index_onset: int
+    index_cross: int
+    index_failure: int
+    criterion: OnsetCriterion = field(repr=False)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["criterion"] = asdict(self.criterion)
+        return d
+
+
+@dataclass(frozen=True)
+class TriggerEvents:
+    """Result of :func:`trigger_events`; indices refer to the event arrays.
+
+    ``status`` is ``"ok"``, ``"no-onset"`` (the onset itself was not found)
+    or ``"no-event-before-onset"``. ``index`` is the trigger (-1 if none),
+    ``compound`` the changes within ``compound_window`` before it, in time
+    order, the trigger last; ``delay`` = ``t_onset - t_trigger``.
+    """
+
+    status: str
+    index: int
+    t_trigger: float
+    compound: tuple
+    delay: float
+
+    @property
+    def is_compound(self) -> bool:
+        return len(self.compound) > 1
+
+
+def _series(t, ekin):
+    t = np.asarray(t, float)
+    e = np.asarray(ekin, float)
+    if t.ndim != 1 or e.shape != t.shape:
+        raise ValueError(f"t and ekin must be 1-d arrays of one length, got shapes {t.shape} and {e.shape}")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(e))):
+        raise ValueError("t and ekin must be finite")
+    if np.any(np.diff(t) <= 0):
+        raise ValueError("t must be strictly increasing")
+    if np.any(e < 0):
+        raise ValueError("E_kin must be non-negative")
+    return t, e
+
+
+def _background(t, e, t_ref, c: OnsetCriterion):
+    """(median, index of the first sample after the window) for a window ending gap before t_ref."""
+    hi = t_ref - c.background_gap
+    sel = np.nonzero((t >= hi - c.background_window) & (t <= hi))[0]
+    if sel.size < c.min_background_points:
+        raise ValueError(f"only {sel.size} sample(s) in the background window "
+                         f"[{hi - c.background_window:g}, {hi:g}]; need {c.min_background_points} "
+                         "(series too short before the failure, or window too small)")
+    return float(np.median(e[sel])), int(sel[-1]) + 1
+
+
+def find_onset(t, ekin, criterion: OnsetCriterion = OnsetCriterion(), t_failure: float | None = None,
+               t_max: float | None = None) -> Onset:
+    """Onset of the kinetic-energy rise to failure (algorithm in the module docstring).
+
+    ``t_failure``: optional hint where failure is (e.g. the loading
+    protocol's failure time); without it the largest E_kin marks it.
+    ``t_max``: ignore samples after this time (later failures of a
+    staircase, Sec. V H). Raises ``ValueError`` only for malformed input or
+    a series too short to measure a background.
+    """
+    c = criterion
+    t, e = _series(t, ekin)
+    if t_max is not None:
+        keep = t <= t_max
+        t, e = t[keep], e[keep]
+    if t.size == 0:
+        raise ValueError("empty series")
+    k_peak = int(np.argmax(e))
+    t_ref = float(t_failure) if t_failure is not None else float(t[k_peak])
+    nan = float("nan")
+
+    def result(status, bg, k_on=-1, k_cross=-1, k_f=-1):
+        tt = lambda k: float(t[k]) if k >= 0 else nan  # noqa: E731
+        return Onset(status=status, t_onset=tt(k_on), t_cross=tt(k_cross), t_failure=tt(k_f), background=bg,
+                     rise_factor=float(e[k_peak] / bg) if bg > 0 else math.inf, t_peak=float(t[k_peak]),
+                     index_onset=k_on, index_cross=k_cross, index_failure=k_f, criterion=c)
+
+    # 1. fixed point of (background before t_failure, first crossing after that background)
+    k_f = -1
+    for _ in range(c.max_iterations):
+        bg, k_after = _background(t, e, t_ref, c)
+        above = np.nonzero(e[k_after:] > c.failure_factor * bg)[0]
+        if above.size == 0:
+            return result("no-failure", bg)
+        k_new = k_after + int(above[0])
+        if k_new == k_f:
+            break
+        k_f, t_ref = k_new, float(t[k_new])
+    # 2. last sample back at the background, not before the background window
+    quiet = np.nonzero(e[k_after:k_f] <= c.background_factor * bg)[0]
+    if quiet.size == 0:
+        return result("no-return", bg, k_f=k_f)
+    k_cross = k_after + int(quiet[-1])
+    # 3. back over the steps that still rise at rate >= rise_rate
+    k_on = k_cross
+    while k_on > k_after and e[k_on] > e[k_on - 1] * math.exp(min(c.rise_rate * (t[k_on] - t[k_on - 1]), 700.0)):
+        k_on -= 1
+    return result("ok", bg, k_on=k_on, k_cross=k_cross, k_f=k_f)
+
+
+def trigger_events(onset: Onset, event_times, criterion: OnsetCriterion | None = None) -> TriggerEvents:
+    """The triggering status change of ``onset`` and its compound (module
+    docstring). ``event_times``: the times of all status changes (any order,
+    on the clock of the series); ``criterion`` defaults to the onset's own.
+    """
+    c = onset.criterion if criterion is None else criterion
+    te = np.asarray(event_times, float).reshape(-1)
+    if not np.all(np.isfinite(te)):
+        raise ValueError("event_times must be finite")
+    nan = float("nan")
+    if not onset.ok:
+        return TriggerEvents(status="no-onset", index=-1, t_trigger=nan, compound=(), delay=nan)
+    cand = np.nonzero(te <= onset.t_onset + c.lag)[0]
+    if cand.size == 0:
+        return TriggerEvents(status="no-event-before-onset", index=-1, t_trigger=nan, compound=(), delay=nan)
+    # the latest candidate; among simultaneous ones the last logged
+    t_trig = float(te[cand].max())
+    index = int(cand[te[cand] == t_trig][-1])
+    comp = np.nonzero((te >= t_trig - c.compound_window) & (te <= t_trig))[0]
+    comp = comp[comp != index]
+    comp = comp[np.lexsort((comp, te[comp]))]
+    return TriggerEvents(status="ok", index=index, t_trigger=t_trig, compound=tuple(int(k) for k in comp) + (index,),
+                         delay=onset.t_onset - t_trig)

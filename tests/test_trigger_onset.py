@@ -1,0 +1,187 @@
+"""Onset of the kinetic-energy rise and the trigger events (Sec. IV intro, Sec. V C-E)."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from granfail.trigger import Onset, OnsetCriterion, find_onset, trigger_events
+
+DT = 0.01
+BG = 1e-10
+BETA = 15.0
+T_ON = 30.0
+C = OnsetCriterion()
+
+
+def background(t, sigma, seed):
+    rng = np.random.default_rng(seed)
+    # slow quasi-static drift, far below rise_rate
+    return BG * (1 + 0.002 * t) * np.exp(sigma * rng.standard_normal(t.size))
+
+
+def failure_series(sigma=0.1, seed=0, t_on=T_ON, beta=BETA, rise=0.9, t_end=40.0):
+    """Background, then exp(beta (t - t_on)) for ``rise``, then a fast decay."""
+    t = np.arange(0.0, t_end, DT)
+    g = np.where(t < t_on, 0.0, beta * np.minimum(t - t_on, rise) - 30.0 * np.maximum(t - t_on - rise, 0.0))
+    return t, background(t, sigma, seed) * np.exp(g)
+
+
+def test_onset_of_a_clean_rise_is_exact():
+    t, e = failure_series(sigma=0.0)
+    o = find_onset(t, e)
+    assert o.ok and o.t_onset == pytest.approx(T_ON)
+    b = BG * (1 + 0.002 * T_ON)
+    # background: median of the 20 time units ending 2 before the failure
+    assert o.background == pytest.approx(BG * (1 + 0.002 * (o.t_failure - 12.0)), rel=1e-3)
+    assert o.t_failure == pytest.approx(T_ON + math.log(100) / BETA, abs=2 * DT)
+    assert o.t_cross == pytest.approx(T_ON + math.log(2) / BETA, abs=2 * DT)
+    assert o.rise_factor == pytest.approx(math.exp(BETA * 0.9) * b / o.background, rel=1e-2)
+    assert o.index_onset < o.index_cross < o.index_failure
+
+
+def test_onset_with_noise():
+    for seed in range(5):
+        t, e = failure_series(sigma=0.1, seed=seed)
+        o = find_onset(t, e)
+        assert o.ok
+        # t_cross: the rise passes 2x background ln2/beta after its start (noise: a few samples)
+        assert abs(o.t_cross - (T_ON + math.log(2) / BETA)) < 0.05
+        # the walk back stops between a few samples before the start and t_cross
+        assert T_ON - 0.1 <= o.t_onset <= o.t_cross
+
+
+def test_bump_that_returns_to_background_is_left_behind():
+    t, e = failure_series(sigma=0.05, seed=1)
+    t_bump = 25.0
+    s = np.clip(t - t_bump, 0, None)
+    # a damped oscillation after a stiffness transition: up to ~5x background, gone in ~2 units
+    e = e * (1 + 8 * np.exp(-s / 0.4) * np.sin(2 * np.pi * s / 0.3) ** 2 * (t >= t_bump))
+    assert e[(t > 25) & (t < 26)].max() > 4 * BG
+    o = find_onset(t, e)
+    assert o.ok and o.t_onset > 27.0 and abs(o.t_onset - T_ON) < 0.1
+    ev = np.array([t_bump, T_ON - 0.005])
+    tr = trigger_events(o, ev)
+    assert tr.status == "ok" and tr.index == 1
+
+
+def ambushed(dip_to_background: bool, sigma=0.03, seed=2):
+    """First change at T1 starts a bounded oscillation; a second at T2 the exponential."""
+    t1, t2 = 29.5, 30.0
+    t = np.arange(0.0, 40.0, DT)
+    e = background(t, sigma, seed)
+    s = np.clip(t - t1, 0.0, None)
+    osc = (t >= t1) & (t < t2)
+    if dip_to_background:
+        amp = 1 + 3 * np.sin(2 * np.pi * s / 0.25) ** 2          # minima back at the background
+    else:
+        amp = 1 + 4 * (1 - np.exp(-s / 0.03)) * (1 + 0.5 * np.sin(2 * np.pi * s / 0.25))  # stays >= ~3x
+    e[osc] *= amp[osc]
+    late = t >= t2
+    level = 1.0 if dip_to_background else 1 + 4 * (1 - math.exp(-0.5 / 0.03))
+    g = BETA * np.minimum(t - t2, 0.9) - 30 * np.maximum(t - t2 - 0.9, 0)
+    e[late] *= level * np.exp(g[late])
+    return t, e, np.array([t1, t2])
+
+
+def test_ambushed_with_oscillation_back_to_background_starts_at_second_change():
+    t, e, ev = ambushed(dip_to_background=True)
+    o = find_onset(t, e)
+    assert o.ok and abs(o.t_onset - 30.0) < 0.1
+    assert trigger_events(o, ev).index == 1
+
+
+def test_ambushed_with_raised_oscillation_starts_at_first_change():
+    # the onset is the start of the oscillation, the paper's t_trigger of Fig. 15
+    t, e, ev = ambushed(dip_to_background=False)
+    o = find_onset(t, e)
+    assert o.ok and 29.45 <= o.t_onset < 29.6
+    assert trigger_events(o, ev).index == 0
+    # with the "back at background" level above the oscillation: the second change
+    o = find_onset(t, e, dataclasses.replace(C, background_factor=8.0))
+    assert o.ok and abs(o.t_onset - 30.0) < 0.1
+    assert trigger_events(o, ev).index == 1
+
+
+def test_no_failure():
+    t, e = failure_series(rise=0.2)       # peaks at exp(3) = 20x only
+    o = find_onset(t, e)
+    assert o.status == "no-failure" and not o.ok and math.isnan(o.t_onset) and math.isnan(o.t_failure)
+    assert 10 < o.rise_factor < 40
+    tr = trigger_events(o, [29.0, 30.0])
+    assert tr.status == "no-onset" and tr.index == -1 and tr.compound == ()
+    # failure_factor is a threshold of the criterion too
+    t, e = failure_series()
+    assert find_onset(t, e).ok
+    assert find_onset(t, e, dataclasses.replace(C, failure_factor=1e9)).status == "no-failure"
+
+
+def test_slow_rise_never_returns_to_background_within_the_gap():
+    # beta = 1: E stays above 2x background for ln(50) ~ 3.9 units before failure
+    t, e = failure_series(beta=1.0, rise=8.0, t_end=45.0)
+    o = find_onset(t, e)
+    assert o.status == "no-return" and math.isnan(o.t_onset) and not math.isnan(o.t_failure)
+    o = find_onset(t, e, dataclasses.replace(C, background_gap=6.0))
+    # the rise is slow (0.01 per sample against noise 0.1): the onset lies near t_cross
+    assert o.ok and T_ON - 0.1 <= o.t_onset <= o.t_cross <= T_ON + math.log(2) + 0.4
+
+
+def test_rise_rate_and_failure_hint():
+    t, e = failure_series(sigma=0.0)
+    o = find_onset(t, e, dataclasses.replace(C, rise_rate=math.inf))
+    assert o.t_onset == o.t_cross > T_ON + 0.03
+    # a staircase: a second, larger failure later; the hint or t_max picks the first
+    t2, e2 = failure_series(sigma=0.0, t_on=36.0, rise=1.2, t_end=45.0)
+    both = np.maximum(np.interp(t2, t, e, right=BG), e2)
+    assert abs(find_onset(t2, both).t_onset - 36.0) < DT
+    assert abs(find_onset(t2, both, t_failure=30.3).t_onset - T_ON) < DT
+    assert abs(find_onset(t2, both, t_max=33.0).t_onset - T_ON) < DT
+
+
+def test_trigger_selection():
+    t, e = failure_series(sigma=0.0)
+    o = find_onset(t, e)
+    t_on = o.t_onset
+    # single: the last change at or before the onset; later ones are part of the failure
+    ev = np.array([12.0, t_on - 0.5, t_on - 0.002, t_on + 0.2, t_on + 0.3])
+    tr = trigger_events(o, ev)
+    assert tr.status == "ok" and tr.index == 2 and tr.compound == (2,) and not tr.is_compound
+    assert tr.delay == pytest.approx(0.002)
+    # compound: changes within compound_window before it, in time order; arrays in any order
+    ev = np.array([t_on + 0.3, t_on - 0.03, t_on - 0.2, t_on - 0.001, t_on - 0.045])
+    tr = trigger_events(o, ev)
+    assert tr.index == 3 and tr.compound == (4, 1, 3) and tr.is_compound
+    assert trigger_events(o, ev, dataclasses.replace(C, compound_window=0.035)).compound == (1, 3)
+    # simultaneous changes (one step): both in the compound, the last logged is the trigger
+    tr = trigger_events(o, np.array([t_on - 0.01, t_on - 0.01]))
+    assert tr.index == 1 and tr.compound == (0, 1)
+    # lag: a change just after the last quiet sample still counts, but not beyond the lag
+    ev = np.array([t_on - 1.0, t_on + 0.03])
+    assert trigger_events(o, ev).index == 1
+    assert trigger_events(o, ev, dataclasses.replace(C, lag=0.0)).index == 0
+    # nothing before the onset
+    tr = trigger_events(o, np.array([t_on + 0.2, t_on + 1.0]))
+    assert tr.status == "no-event-before-onset" and tr.index == -1 and math.isnan(tr.t_trigger)
+    assert trigger_events(o, np.array([])).status == "no-event-before-onset"
+
+
+def test_result_types_and_validation():
+    t, e = failure_series()
+    o = find_onset(t, e)
+    assert isinstance(o, Onset) and o.criterion == C
+    d = o.to_dict()
+    assert d["status"] == "ok" and d["criterion"]["failure_factor"] == 100.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        o.t_onset = 0.0
+    with pytest.raises(ValueError, match="background window"):
+        find_onset(t[t > 29], e[t > 29])           # no sample 2 units before the failure
+    with pytest.raises(ValueError, match="increasing"):
+        find_onset(t[::-1], e)
+    with pytest.raises(ValueError, match="non-negative"):
+        find_onset(t, -e)
+    with pytest.raises(ValueError, match="shapes"):
+        find_onset(t, e[:-1])
+    for bad in (dict(background_factor=0.5), dict(failure_factor=1.5), dict(lag=-1.0),
+                dict(background_window=0.0), dict(min_background_points=0)):
+        with pytest.raises(ValueError):
+            dataclasses.replace(C, **bad)
