@@ -8,7 +8,8 @@ import pytest
 import granfail as gf
 from granfail.cli import main
 from granfail.protocols import LoadingProtocol
-from granfail.recording import RunFile, RunWriter
+from granfail.recording import RunWriter
+from granfail.runfile import RunFile
 from granfail.scene import initial_state
 
 LOAD = LoadingProtocol(t_max=40.0, snapshot_interval=10.0, stop_at_failure=False)
@@ -45,7 +46,7 @@ def clean_options():
 
 
 def _analyze_json(capsys, *args):
-    code = main(["analyze", *args, "--json"])
+    code = main(["analyze", *args, "--json", "-"])
     out, err = capsys.readouterr()
     assert code == 0, err
     return json.loads(out)
@@ -145,14 +146,14 @@ def test_trigger_without_failure_is_an_error(run16, capsys):
     assert "no recorded failure" in err
 
 
-@pytest.mark.parametrize("at, msg", [("soon", "expected a loading time"), ("-5", "no snapshot"),
-                                     ("inf", "must be finite")])
+@pytest.mark.parametrize("at, msg", [("soon", "expected a loading time"), ("-5", "outside the run"),
+                                     ("inf", "outside the run"), ("1e9", "outside the run")])
 def test_bad_time_is_an_error(run16, capsys, at, msg):
     assert msg in _fail(capsys, run16, "--at", at, "--dense")
 
 
 def test_missing_run_file(tmp_path, capsys):
-    assert "no such run file" in _fail(capsys, str(tmp_path / "none.h5"), "--at", "1")
+    assert "no run there" in _fail(capsys, str(tmp_path / "none.h5"), "--at", "1")
 
 
 def test_snapshot_without_contacts_is_an_error(tmp_path, capsys):
@@ -265,7 +266,7 @@ def test_analyze_gives_the_same_answer_on_two_ranks(shared_run64, capsys):
     from granfail.analyze import _loading_rate, analyze_snapshot
     comm = MPI.COMM_WORLD
     path = shared_run64
-    code = main(["analyze", path, "--at", "25", "--json"])
+    code = main(["analyze", path, "--at", "25", "--json", "-"])
     out = capsys.readouterr().out
     assert code == 0
     assert (out != "") == (comm.rank == 0)      # only rank 0 prints

@@ -97,29 +97,13 @@ def test_cli_run_writes_summary(tmp_path, capsys):
     assert json.loads((out / "summary.json").read_text()) == s
 
 
-def test_cli_resume_continues_bitwise(tmp_path, capsys):
-    """granfail resume from a mid-run snapshot ends in the same final state."""
-    from granfail.recording import RunFile
-    a = tmp_path / "a"
-    assert main(["run", "--n", "16", "--seed", "1", "--out", str(a), "--quiet", "--t-max", "12",
-                 "--set", "preparation.settle_time=2", "--set", "loading.snapshot_interval=5"]) == 0
-    with RunFile(str(a / "run.h5")) as rf:
-        info = rf.snapshot_info()
-        mid = [n for n, t, _, lab in info if lab == "periodic"][0]
-        final = rf.snapshot(info[-1][0])
-    b = tmp_path / "b"
-    assert main(["resume", str(a / "run.h5"), "--snapshot", mid, "--out", str(b)]) == 0
-    with RunFile(str(b / "run.h5")) as rf:
-        assert rf.snapshot(rf.snapshot_info()[-1][0]).equal(final)
-    assert main(["resume", str(a / "run.h5"), "--snapshot", "nope", "--out", str(tmp_path / "c")]) == 2
-    assert "nope" in capsys.readouterr().err
-
-
+@pytest.mark.slow
 def test_cli_bench_dem_runs_and_writes_json(tmp_path, capsys):
     out = tmp_path / "dem.json"
-    assert main(["bench", "dem", "--n-list", "16", "--repeat", "1", "--block-seconds", "0.05", "--no-full-run",
+    assert main(["bench", "dem", "--n-list", "16,64", "--repeat", "1", "--block-seconds", "0.05", "--no-full-run",
                  "--cache", "", "--json", str(out)]) == 0
     d = json.loads(out.read_text())
+    assert [r["n"] for r in d["stepping"]] == [16, 64]
     row = d["stepping"][0]
     assert row["n"] == 16 and row["us_per_step"] > 0 and row["particle_steps_per_s"] > 0
     assert "us/step" in capsys.readouterr().out

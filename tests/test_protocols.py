@@ -5,7 +5,8 @@ import pytest
 from granfail.contacts import FRICTIONLESS, OPEN, STICKING
 from granfail.params import SceneParams
 from granfail.protocols import LoadingProtocol, PreparationProtocol, load, prepare
-from granfail.recording import RunFile, RunWriter, load_state, save_state
+from granfail.recording import RunWriter, load_state, save_state
+from granfail.runfile import RunFile
 from granfail.scene import BOTTOM, LEFT, RIGHT, TOP
 
 FAST_PREP = PreparationProtocol(compress_time=5.0, settle_time=5.0)

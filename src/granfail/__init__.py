@@ -16,11 +16,14 @@ __version__ = "0.1.0"
 from .params import ContactLaw, ParameterError, SceneParams, WallSpec  # noqa: E402
 from .scene import State, initial_state  # noqa: E402
 from .contacts import EventLog, ContactNetwork, contact_network  # noqa: E402
-from .protocols import (FailureCriterion, LoadingProtocol, LoadResult, PreparationProtocol,  # noqa: E402
+from .failure import FailureCriterion  # noqa: E402
+from .protocols import (LoadCheckpoint, LoadingProtocol, LoadInterrupted, LoadResult, PreparationProtocol,  # noqa: E402
                         PreparationReport, load, prepare)
-from .recording import RunFile, RunWriter  # noqa: E402
-from .api import Scene  # noqa: E402
+from .recording import RunFileError, RunWriter  # noqa: E402
+from .runfile import RunFile  # noqa: E402
+from .api import RunOutcome, Scene, resume_run, run_to_folder  # noqa: E402
 
 __all__ = ["__version__", "ContactLaw", "ParameterError", "SceneParams", "WallSpec", "State", "initial_state",
            "EventLog", "ContactNetwork", "contact_network", "FailureCriterion", "LoadingProtocol", "LoadResult",
-           "PreparationProtocol", "PreparationReport", "load", "prepare", "RunFile", "RunWriter", "Scene"]
+           "PreparationProtocol", "PreparationReport", "load", "prepare", "RunFile", "RunFileError", "RunWriter",
+           "Scene", "LoadCheckpoint", "LoadInterrupted", "RunOutcome", "run_to_folder", "resume_run"]

@@ -1,7 +1,7 @@
 """``granfail analyze``: the stiffness analysis of one snapshot of a run (Sec. III D-E, V).
 
-    granfail analyze RUN --at TIME|trigger [--json] [--dense] [--export FILE] [--nsv K]
-                     [-granfail_svd_... -granfail_lsqr_...]
+    granfail analyze RUN --at TIME|trigger [--json PATH|-] [--dense] [--export FILE] [--nsv K]
+                     [-granfail_svd_... -granfail_pinv_...]
 
 For the snapshot at (the last one at or before) loading time TIME, or just
 before the recorded failure (``trigger``), it assembles k and k_tot on
@@ -19,7 +19,6 @@ line on stderr and exit with status 2; nothing is written.
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
@@ -47,11 +46,11 @@ def register(subparsers) -> None:
         epilog="Solver options go to the PETSc options database: -granfail_svd_* (singular triplets, see "
                "granfail.spectrum), -granfail_pinv_* (the bordered LU for v_th); an option under -granfail_ "
                "that no solver used is an error.")
-    p.add_argument("run", help="run file written by granfail run (DIR/run.h5)")
+    p.add_argument("run", metavar="RUN", help="run folder written by granfail run (or its run.h5)")
     p.add_argument("--at", required=True, metavar="TIME|trigger",
-                   help="loading time of the snapshot (the last one at or before it), or 'trigger' for the "
-                        "snapshot just before the recorded failure")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+                   help="loading time inside the run (the last snapshot at or before it is taken, and named), "
+                        "or 'trigger' for the snapshot just before the recorded failure")
+    p.add_argument("--json", metavar="PATH|-", help="write the report as JSON to PATH ('-': stdout, instead of text)")
     p.add_argument("--dense", action="store_true",
                    help=f"LAPACK (numpy) reference instead of SLEPc and the bordered MUMPS solve; at most {DENSE_LIMIT} DOFs")
     p.add_argument("--export", metavar="FILE", help="write k in PETSc binary format to FILE")
@@ -72,10 +71,8 @@ def _rank() -> int:
 def _loading_rate(rf, params, t_loading: float) -> tuple[float, float]:
     """(eps, d f_ext/dt at t): the nominal rate and the actual one, which is
     smaller during the parabolic start (Sec. II E)."""
-    from .protocols import LoadingProtocol
-    raw = rf.attrs.get("loading")
-    d = json.loads(raw) if raw else {}
-    proto = LoadingProtocol(rate=d.get("rate"), smooth_time=d.get("smooth_time", LoadingProtocol.smooth_time))
+    from .config import loading_protocol_from_dict
+    proto = loading_protocol_from_dict(rf.attrs.get("loading") or {})
     eps = proto.loading_rate(params)
     ts = proto.smooth_time
     factor = 1.0 if ts <= 0 else min(1.0, max(t_loading, 0.0) / ts)
@@ -83,8 +80,7 @@ def _loading_rate(rf, params, t_loading: float) -> tuple[float, float]:
 
 
 def _select(rf, at: str):
-    """(state, loading time of the snapshot, what was asked)."""
-    from .recording import RunFileError
+    """(state, loading time of the snapshot, what was asked, (name, label))."""
     if at == "trigger":
         tf = rf.failure_time
         if tf is None:
@@ -96,13 +92,13 @@ def _select(rf, at: str):
             t = float(at)
         except ValueError:
             raise AnalyzeError(f"--at {at!r}: expected a loading time (a number) or 'trigger'") from None
-        if not math.isfinite(t):
-            raise AnalyzeError(f"--at {at!r}: the loading time must be finite")
-    try:
-        state = rf.snapshot_at(t)
-    except RunFileError as e:
-        raise AnalyzeError(str(e)) from None
-    return state, state.time - rf.t_start, t
+        times = rf.snapshot_times()
+        if not math.isfinite(t) or t < times.min() - 1e-9 or t > times.max() + 1e-9:
+            raise AnalyzeError(f"--at {at}: outside the run, whose snapshots span loading times "
+                               f"{times.min():.6g} to {times.max():.6g}")
+    name, t_snap, label = rf.snapshot_before(t)
+    state = rf.snapshot(name)
+    return state, t_snap, t, (name, label)
 
 
 def analyze_snapshot(state, params, eps_rate: float, comm=None, dense: bool = False, nsv: int = 10,
@@ -197,7 +193,8 @@ def _text(rep: dict) -> str:
     c = rep["counts"]
     h = rep["hyperstaticity"]
     m = rep["measures"]
-    lines = [f"run: {rep['run']}  snapshot at loading time {rep['snapshot_time']:.6g} (asked {rep['asked']})",
+    lines = [f"run: {rep['run']}  snapshot {rep['snapshot']} ({rep['snapshot_label']}) at loading time "
+             f"{rep['snapshot_time']:.6g} (asked {rep['asked']}: the last snapshot at or before it)",
              f"dofs: {c['dofs']}  nnz: {c['nnz']}  rattlers: {c['rattlers']}  grains: {c['grains']}  "
              f"contacts: {c['contacts']} (sliding grain contacts: {rep['sliding']})",
              f"H (Eqs. 12-14): {h['H']}  H numeric (Eq. 11): {_fmt(h['H_numeric'])}  "
@@ -275,33 +272,30 @@ def run_analyze(args) -> int:
         raise
     if rank == 0:
         if args.json:
-            print(json.dumps(rep, indent=1, default=_json_default))
-        else:
+            from .jsonio import emit_json
+            emit_json(args.json, rep)
+        if args.json != "-":
             print(_text(rep))
         sys.stdout.flush()
     return 0
 
 
-def _json_default(o):
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def _run(args) -> dict:
-    from .recording import RunFile
+    from .runfile import RunFile
     if args.nsv < 1:
         raise AnalyzeError(f"--nsv {args.nsv}: must be a positive integer")
     if args.export:
         _check_export_target(args.export)
+    if args.json not in (None, "-"):
+        from .jsonio import JSONTargetError, check_json_target
+        try:
+            check_json_target(args.json)
+        except JSONTargetError as e:
+            raise AnalyzeError(str(e)) from None
     comm = _comm()
     with RunFile(args.run) as rf:
         params = rf.params
-        state, t_snap, asked = _select(rf, args.at)
+        state, t_snap, asked, (snap_name, snap_label) = _select(rf, args.at)
         eps, rate = _loading_rate(rf, params, t_snap)
     with warnings.catch_warnings():
         # unused options are turned into an error below, once, with all their names
@@ -315,6 +309,7 @@ def _run(args) -> dict:
                                "solver of this analysis (misspelt, or not applicable with these settings)")
         rep.update({"run": os.fspath(args.run), "asked": asked if args.at != "trigger" else "trigger",
                     "trigger_time": asked if args.at == "trigger" else None, "snapshot_time": t_snap,
+                    "snapshot": snap_name, "snapshot_label": snap_label,
                     "load_rate_nominal": eps, "dense": bool(args.dense),
                     "ranks": comm.tompi4py().Get_size()})
         if args.export:

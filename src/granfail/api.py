@@ -1,13 +1,139 @@
-"""The single-run Python API: a scene with prepare and load steps."""
+"""The single-run Python API: a scene with prepare and load steps, and the
+kill-safe runs into a folder that ``granfail run`` and ``granfail resume`` use."""
 from __future__ import annotations
 
+import json
 import os
+import time
+from dataclasses import dataclass, field
 
-from .params import ParameterError, SceneParams, from_mapping
-from .protocols import LoadingProtocol, LoadResult, PreparationProtocol, PreparationReport, load, prepare
-from .recording import RunWriter
+from .params import ParameterError, SceneParams, estimated_memory, from_mapping
+from .protocols import (LoadingProtocol, LoadInterrupted, LoadResult, PreparationProtocol, PreparationReport, load,
+                        prepare)
+from .recording import RunFileError, RunLock, RunWriter, assemble, segments_dir, write_json_atomic
+from .runfile import RunFile, resolve_run_path, run_summary
+from .config import loading_protocol_from_dict
 
-__all__ = ["Scene"]
+__all__ = ["Scene", "RunOutcome", "run_to_folder", "resume_run", "check_memory", "SUMMARY_NAME"]
+
+SUMMARY_NAME = "summary.json"
+
+
+def available_memory() -> int | None:
+    """MemAvailable of /proc/meminfo in bytes (None where unknown)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+def check_memory(params: SceneParams) -> None:
+    """Refuse a packing that cannot fit in memory, before allocating anything."""
+    need, have = estimated_memory(params.n), available_memory()
+    if have is not None and need > have:
+        raise ParameterError(f"n={params.n}: needs about {need / 2**30:.1f} GiB of memory, "
+                             f"{have / 2**30:.1f} GiB are available")
+
+
+@dataclass
+class RunOutcome:
+    """What :func:`run_to_folder` and :func:`resume_run` return."""
+
+    run_path: str
+    summary: dict
+    result: LoadResult | None = field(default=None, repr=False)  # None: the run was finished already
+    preparation: PreparationReport | None = field(default=None, repr=False)
+    was_finished: bool = False  # resume_run found the run finished and left it as it was
+
+
+def _finish(writer: RunWriter, run_path: str, t_wall: float) -> dict:
+    writer.close(complete=True)
+    with RunFile(run_path) as rf:
+        summary = run_summary(rf, time.perf_counter() - t_wall)
+    write_json_atomic(os.path.join(os.path.dirname(os.path.abspath(run_path)), SUMMARY_NAME), summary)
+    return summary
+
+
+def run_to_folder(params: SceneParams, preparation: PreparationProtocol, loading: LoadingProtocol, out: str,
+                  overwrite: bool = False, progress=None, prep_progress=None, interrupt=None) -> RunOutcome:
+    """Prepare and load one packing into ``out/run.h5`` and ``out/summary.json``.
+
+    Refuses (before any work) a folder that holds a run unless ``overwrite``,
+    and a folder another process is writing to. ``interrupt`` (a callable)
+    is asked between chunks whether to stop: the loading then writes a
+    checkpoint and :class:`~granfail.protocols.LoadInterrupted` is raised;
+    :func:`resume_run` continues it exactly.
+    """
+    t_wall = time.perf_counter()
+    check_memory(params)
+    os.makedirs(out, exist_ok=True)
+    run_path = os.path.join(out, "run.h5")
+    summary_path = os.path.join(out, SUMMARY_NAME)
+    writer = RunWriter(run_path, params, overwrite=overwrite)
+    complete = False
+    try:
+        if os.path.exists(summary_path):
+            os.unlink(summary_path)  # it described the run just replaced
+        state, report = prepare(params, preparation, progress=prep_progress, interrupt=interrupt)
+        writer.set_attrs(preparation=report.to_dict(), loading=loading.to_dict())
+        result = load(state, params, loading, recorder=writer, progress=progress, interrupt=interrupt)
+        complete = True
+    finally:
+        if not complete:
+            writer.close(complete=False)
+    summary = _finish(writer, run_path, t_wall)
+    return RunOutcome(run_path=run_path, summary=summary, result=result, preparation=report)
+
+
+def resume_run(path: str, progress=None, interrupt=None) -> RunOutcome:
+    """Continue an unfinished run (its folder or run file) from its last
+    checkpoint, in place; the outcome is the uninterrupted run's. A finished
+    run is left as it is (``result`` None)."""
+    t_wall = time.perf_counter()
+    run_path = resolve_run_path(path)
+    seg = segments_dir(run_path)
+    if not os.path.isdir(seg):
+        if os.path.exists(run_path):
+            summary_path = os.path.join(os.path.dirname(os.path.abspath(run_path)), SUMMARY_NAME)
+            with RunFile(run_path) as rf:
+                summary = run_summary(rf, 0.0)
+            if os.path.exists(summary_path):  # keep the original's wall time
+                with open(summary_path) as fh:
+                    summary["wall_time"] = json.load(fh).get("wall_time", 0.0)
+            return RunOutcome(run_path=run_path, summary=summary, was_finished=True)
+        raise RunFileError(f"{path}: no run there to resume")
+    with RunFile(run_path, prefer_segments=True) as rf:
+        finished = rf.finished
+        started = "t_start" in rf.meta and rf.n_segments > 0
+    if finished:  # killed while the finished run was being assembled
+        with RunLock(run_path):
+            assemble(run_path)
+        with RunFile(run_path) as rf:
+            summary = run_summary(rf, time.perf_counter() - t_wall)
+        write_json_atomic(os.path.join(os.path.dirname(os.path.abspath(run_path)), SUMMARY_NAME), summary)
+        return RunOutcome(run_path=run_path, summary=summary)
+    if not started:
+        raise RunFileError(f"{path}: the run was stopped before its first checkpoint (during the preparation); "
+                           "there is nothing to resume: run it again with --overwrite")
+    with RunFile(run_path, prefer_segments=True) as rf0:
+        params = rf0.params
+    writer = RunWriter(run_path, params, resume=True)
+    complete = False
+    try:
+        with RunFile(run_path, prefer_segments=True) as rf:
+            ck = rf.latest_checkpoint()
+            proto = loading_protocol_from_dict(rf.meta.get("loading"))
+        result = load(ck.state, params, proto, recorder=writer, progress=progress, interrupt=interrupt, resume=ck)
+        complete = True
+    finally:
+        if not complete:
+            writer.close(complete=False)
+    summary = _finish(writer, run_path, t_wall)
+    return RunOutcome(run_path=run_path, summary=summary, result=result)
 
 
 class Scene:
@@ -27,18 +153,21 @@ class Scene:
 
     def prepare(self, protocol: PreparationProtocol = PreparationProtocol(), progress=None) -> PreparationReport:
         """Run the preparation of Sec. II D from a fresh initial state."""
+        check_memory(self.params)
         self.state, self.preparation = prepare(self.params, protocol, progress=progress)
         return self.preparation
 
     def load(self, protocol: LoadingProtocol = LoadingProtocol(), out: str | os.PathLike | None = None,
-             progress=None) -> LoadResult:
-        """Load until failure (Sec. II E). With ``out``, the run file is written
-        there (see :mod:`granfail.recording`); the result is returned either way."""
+             progress=None, overwrite: bool = False) -> LoadResult:
+        """Load until failure (Sec. II E). With ``out`` (a run-file path), the
+        run is written there (see :mod:`granfail.recording`); an existing run
+        at ``out`` is refused unless ``overwrite``. The result is returned
+        either way."""
         if self.state is None:
             self.prepare()
         if out is None:
             return load(self.state, self.params, protocol, progress=progress)
-        writer = RunWriter(out, self.params)
+        writer = RunWriter(os.fspath(out), self.params, overwrite=overwrite)
         ok = False
         try:
             writer.set_attrs(preparation=self.preparation.to_dict() if self.preparation else {},
@@ -48,3 +177,6 @@ class Scene:
             return result
         finally:
             writer.close(complete=ok)
+
+
+__all__ += ["LoadInterrupted"]

@@ -10,8 +10,8 @@ medians over ``--repeat`` timed blocks after a warm-up block.
 """
 from __future__ import annotations
 
-import argparse
-import json
+import builtins
+import functools
 import math
 import os
 import platform
@@ -95,18 +95,24 @@ def time_full_run(seed: int = 0, repeat: int = 1):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="granfail bench dem", description=__doc__.splitlines()[0])
-    ap.add_argument("--n-list", type=int, nargs="+", default=[16, 256, 4096, 65536])
-    ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--block-seconds", type=float, default=0.5)
-    ap.add_argument("--seed", type=int, default=0)
+    from .cli import _Parser, int_list
+    from .jsonio import check_json_target, emit_json
+    ap = _Parser(prog="granfail bench dem", description=__doc__.splitlines()[0])
+    ap.add_argument("--n-list", type=int_list, default=[16, 256, 4096, 65536],
+                    help="comma-separated packing sizes (default 16,256,4096,65536)")
+    ap.add_argument("--repeat", type=int, default=5, help="timed blocks per N; the median is reported (default 5)")
+    ap.add_argument("--block-seconds", type=float, default=0.5, help="length of one timed block (default 0.5)")
+    ap.add_argument("--seed", type=int, default=0, help="packing seed (default 0)")
     ap.add_argument("--cache", default=os.path.join("scaling", "cache"),
-                    help="folder for prepared packings ('' disables)")
+                    help="folder for prepared packings (default scaling/cache; '' disables)")
     ap.add_argument("--no-full-run", action="store_true", help="skip the whole N = 16 run")
-    ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    ap.add_argument("--json", metavar="PATH|-", help="write the results as JSON to PATH ('-': stdout)")
     a = ap.parse_args(argv)
     if a.repeat < 1 or any(n < 2 for n in a.n_list):
         ap.error("--repeat must be >= 1 and every N >= 2")
+    check_json_target(a.json)
+    out_stream = sys.stderr if a.json == "-" else sys.stdout
+    print = functools.partial(builtins.print, file=out_stream)  # noqa: A001 - the table follows --json's choice
     rows = []
     print(f"{'N':>7} {'us/step':>10} {'particle-steps/s':>17} {'contacts/grain':>15} {'target':>24}")
     for n in a.n_list:
@@ -130,7 +136,5 @@ def main(argv=None) -> int:
         print(f"N=16 seed {a.seed} prepared and loaded to failure: {full['wall_time_s']:.2f} s "
               f"(target <= 15 s: {'met' if full['target']['met'] else 'MISSED'}), failure at t={full['failure_time']}, "
               f"R={full['R']}")
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(out, fh, indent=2)
+    emit_json(a.json, out)
     return 0

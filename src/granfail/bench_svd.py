@@ -35,7 +35,6 @@ variable is unset, so that "one core" means one core.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -84,15 +83,16 @@ def _cache_path(cache_dir: Path, n: int, seed: int) -> Path:
     return cache_dir / f"packing_n{n}_seed{seed}_{tag}.h5"
 
 
-def load_packing(n: int, seed: int, cache_dir: Path, log=print):
-    """The benchmark packing of n grains (prepared once, then read from the cache)."""
+def load_packing(n: int, seed: int, cache_dir: Path | None, log=print):
+    """The benchmark packing of n grains (prepared once, then read from the
+    cache; ``cache_dir`` None prepares it every time)."""
     from .params import SceneParams
     from .protocols import PreparationProtocol, prepare
     from .recording import load_state, save_state
 
-    path = _cache_path(cache_dir, n, seed)
+    path = _cache_path(cache_dir, n, seed) if cache_dir is not None else None
     params = SceneParams(n=n, seed=seed)
-    if path.exists():
+    if path is not None and path.exists():
         state, attrs = load_state(str(path), with_attrs=True)
         return state, params, {"cached": True, "prep_time": float(attrs["prep_time"]), "path": str(path),
                                "protocol": bench_preparation(n), "kinetic_energy": float(attrs["ke"])}
@@ -100,10 +100,13 @@ def load_packing(n: int, seed: int, cache_dir: Path, log=print):
     t0 = time.perf_counter()
     state, report = prepare(params, PreparationProtocol(**bench_preparation(n)))
     prep = time.perf_counter() - t0
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    save_state(str(path), state, prep_time=prep, ke=report.ke_after_settling)
-    log(f"# prepared N={n} in {prep:.1f} s (kinetic energy {report.ke_after_settling:.2e}), cached in {path}")
-    return state, params, {"cached": False, "prep_time": prep, "path": str(path), "protocol": bench_preparation(n),
+    if path is not None:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        save_state(str(path), state, prep_time=prep, ke=report.ke_after_settling)
+    log(f"# prepared N={n} in {prep:.1f} s (kinetic energy {report.ke_after_settling:.2e})"
+        + (f", cached in {path}" if path is not None else ""))
+    return state, params, {"cached": False, "prep_time": prep, "path": str(path) if path else None,
+                           "protocol": bench_preparation(n),
                            "kinetic_energy": float(report.ke_after_settling)}
 
 
@@ -231,68 +234,62 @@ def _methods_for(dofs: int, selected):
 
 
 def _parse(argv):
-    p = argparse.ArgumentParser(prog="granfail bench svd", description=__doc__.split("\n\n")[0])
-    p.add_argument("--n-list", default=",".join(map(str, DEFAULT_N_LIST)),
-                   help="comma-separated packing sizes N (default %(default)s)")
+    from .cli import _Parser, int_list, name_list
+    p = _Parser(prog="granfail bench svd", description=__doc__.split("\n\n")[0])
+    p.add_argument("--n-list", type=int_list, default=list(DEFAULT_N_LIST),
+                   help="comma-separated packing sizes N (default " + ",".join(map(str, DEFAULT_N_LIST)) + ")")
     p.add_argument("--repeat", type=int, default=3, help="runs per method and N; medians are reported (default 3)")
     p.add_argument("--repeat-large", type=int, default=1,
                    help="runs per method for N >= 16384 (default 1: keeps the shared machine free)")
     p.add_argument("--nsv", type=int, default=10, help="number of smallest triplets (default 10)")
     p.add_argument("--seed", type=int, default=1, help="packing seed (default 1)")
-    p.add_argument("--methods", default="", help="comma-separated subset of methods (default: all)")
+    p.add_argument("--methods", type=name_list, default=[], help="comma-separated subset of methods (default: all)")
     p.add_argument("--time-limit", type=float, default=NAIVE_TIME_LIMIT,
                    help="seconds after which an iterative SLEPc method is stopped (default %(default)s)")
     p.add_argument("--fail-rtol", type=float, default=1e-6,
                    help="relative error of the smallest nonzero values above which a run fails")
-    p.add_argument("--json", action="store_true", help="also print the JSON document on stdout")
-    p.add_argument("--out", default=str(ROOT / "scaling" / "results" / "svd.json"), help="JSON output path")
-    p.add_argument("--chart", default=None, help="chart path (default: next to --out, svd_error_vs_time.png)")
-    p.add_argument("--no-chart", action="store_true")
-    p.add_argument("--chart-only", metavar="JSON", help="only redraw the chart from an existing JSON file")
-    p.add_argument("--cache-dir", default=str(ROOT / "scaling" / "cache"), help="prepared packings cache")
-    args, petsc_args = p.parse_known_args(argv)
-    petsc_args = [a for a in petsc_args if a != "--"]
-    try:
-        args.n_list = [int(x) for x in args.n_list.split(",") if x.strip()]
-    except ValueError:
-        p.error(f"--n-list {args.n_list!r}: expected comma-separated integers")
-    if not args.n_list or any(n < 2 for n in args.n_list):
+    p.add_argument("--json", metavar="PATH|-", help="write the results as JSON to PATH ('-': stdout)")
+    p.add_argument("--chart", metavar="PNG", help="draw the error-against-time chart to PNG")
+    p.add_argument("--chart-only", metavar="JSON", help="only redraw the chart (--chart) from an existing JSON file")
+    p.add_argument("--cache-dir", default=os.path.join("scaling", "cache"),
+                   help="prepared packings cache (default scaling/cache; '' disables)")
+    args = p.parse_args(argv)
+    if any(n < 2 for n in args.n_list):
         p.error("--n-list: every N must be >= 2")
     if args.repeat < 1 or args.repeat_large < 1 or args.nsv < 1:
         p.error("--repeat, --repeat-large and --nsv must be >= 1")
-    args.methods = [m for m in args.methods.split(",") if m]
+    if args.chart_only and not args.chart:
+        p.error("--chart-only needs --chart PNG")
     from .spectrum import METHODS
 
     known = {"dense", *METHODS, "scipy_arpack", "scipy_lobpcg", "scipy_propack"}
     bad = [m for m in args.methods if m not in known]
     if bad:
         p.error(f"--methods: unknown {', '.join(bad)}; known: {', '.join(sorted(known))}")
-    return args, petsc_args
+    from .jsonio import check_json_target
+    check_json_target(args.json)
+    return args
 
 
 def main(argv=None) -> int:
-    args, petsc_args = _parse(sys.argv[1:] if argv is None else list(argv))
+    """Run the benchmark; ``argv`` are its options (PETSc options, under
+    -granfail_, were taken by ``granfail bench svd`` and put in the database)."""
+    args = _parse(sys.argv[1:] if argv is None else list(argv))
     if args.chart_only:
         doc = json.loads(Path(args.chart_only).read_text())
-        chart = Path(args.chart) if args.chart else Path(args.chart_only).parent / "svd_error_vs_time.png"
-        _chart(doc["sizes"], chart)
-        print(f"# chart written to {chart}")
+        _chart(doc["sizes"], Path(args.chart))
+        print(f"# chart written to {args.chart}")
         return 0
     from . import _petsc
-
-    try:
-        _petsc.init(["granfail-bench-svd"] + petsc_args)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
     PETSc = _petsc.PETSc
+    petsc_args = {k: v for k, v in PETSc.Options().getAll().items() if k.startswith(_petsc.PROJECT_PREFIX)}
     from .contacts import contact_network
     from .spectrum import DEFAULT_METHOD, NULL_RTOL, SpectrumError, mumps_null_pivots, sigma_max_estimate
     from .stiffness import assemble
 
-    cache = Path(args.cache_dir)
+    cache = Path(args.cache_dir) if args.cache_dir else None
     rows, per_n = [], []
-    log = lambda *a: print(*a, flush=True)  # noqa: E731
+    log = lambda *a: print(*a, flush=True, file=sys.stderr if args.json == "-" else sys.stdout)  # noqa: E731
     log(f"# bench svd: smallest {args.nsv} singular triplets of k; packings prepared with "
         f"PreparationProtocol({', '.join(f'{k}={v:g}' for k, v in BENCH_PREPARATION.items())}) (shortened; "
         f"above N=16384 compress_time x N/16384, settle_time x sqrt(N/16384)), "
@@ -375,18 +372,14 @@ def main(argv=None) -> int:
            "repeat_large": args.repeat_large, "petsc": ".".join(map(str, PETSc.Sys.getVersion())),
            "threads": os.environ.get("OPENBLAS_NUM_THREADS"), "host_cpus": os.cpu_count(),
            "petsc_options": petsc_args, "sizes": per_n}
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(doc, indent=1, default=_jsonable))
-    os.replace(tmp, out)
-    log(f"# JSON written to {out}")
-    if not args.no_chart:
-        chart = Path(args.chart) if args.chart else out.parent / "svd_error_vs_time.png"
-        _chart(per_n, chart)
-        log(f"# chart written to {chart}")
     if args.json:
-        print(json.dumps(doc, default=_jsonable))
+        from .jsonio import emit_json
+        emit_json(args.json, json.loads(json.dumps(doc, default=_jsonable)))
+        if args.json != "-":
+            log(f"# JSON written to {args.json}")
+    if args.chart:
+        _chart(per_n, Path(args.chart))
+        log(f"# chart written to {args.chart}")
     return 0
 
 

@@ -1,36 +1,94 @@
-"""The ``granfail`` command: ``run``, ``resume``, ``analyze``, ``bench``.
+"""The ``granfail`` command: ``run``, ``resume``, ``analyze``, ``plot``, ``config``, ``bench``.
 
-Arguments that start with ``-granfail_`` (or any other single-dash PETSc
-option) are left for the PETSc options database, as in the slepc4py demos:
-``granfail analyze run.h5 --at trigger -granfail_svd_eps_monitor``.
+One grammar for every subcommand:
+
+* long options only (``--seed 3``); a single-dash word (``-seed``) is refused,
+  except PETSc options under the project prefix (``-granfail_svd_eps_monitor``),
+  which only the commands that run PETSc solvers accept (``analyze``,
+  ``bench svd``) and which must be used by a solver (an unused one is an error);
+* lists are comma-separated in one word: ``--n-list 16,64,256``;
+* ``--json PATH`` writes the command's result as JSON to PATH, ``--json -``
+  to stdout (then nothing else goes to stdout);
+* ``--out DIR`` is the run folder; wherever a run is read, the folder or its
+  ``run.h5`` may be given; ``--overwrite`` is needed to replace a run;
+* ``--config FILE`` and ``--set section.key=value`` use the configuration's
+  own section names (``granfail config --defaults`` lists them all); a
+  shorthand flag (``--n``, ``--seed``, ``--t-max``, ``--tail``) that
+  contradicts the configuration is refused, never silently preferred;
+* errors are one line on stderr and exit status 2, before any work starts.
 """
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import sys
 import time
 
-__all__ = ["main"]
+__all__ = ["main", "CLIError"]
+
+PETSC_COMMANDS = {"analyze", ("bench", "svd")}
 
 
 class CLIError(Exception):
-    """An error to report to the user as one line, with a non-zero exit."""
+    """An error to report to the user as one line, with exit status 2."""
 
 
-def _split_petsc_args(argv):
-    """Separate PETSc-style options (-name [value]) from argparse ones (--name)."""
+class _Parser(argparse.ArgumentParser):
+    """argparse with errors as one line plus the usage, exit status 2, and no
+    abbreviations (``--se`` must not quietly mean ``--seed``)."""
+
+    def __init__(self, *a, **kw):
+        kw.setdefault("allow_abbrev", False)
+        super().__init__(*a, **kw)
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+# --------------------------------------------------------------------------- shared argument types
+
+def int_list(text: str) -> list[int]:
+    """``16,64,256`` -> [16, 64, 256]."""
+    try:
+        out = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated integers, e.g. 16,64,256") from None
+    if not out:
+        raise argparse.ArgumentTypeError("the list is empty")
+    return out
+
+
+def name_list(text: str) -> list[str]:
+    out = [x.strip() for x in text.split(",") if x.strip()]
+    if not out:
+        raise argparse.ArgumentTypeError("the list is empty")
+    return out
+
+
+from .jsonio import JSONTargetError, check_json_target, emit_json  # noqa: E402
+
+
+def add_json(p, what: str) -> None:
+    p.add_argument("--json", metavar="PATH|-", help=f"write {what} as JSON to PATH ('-': stdout)")
+
+
+def split_petsc_args(argv) -> tuple[list, list]:
+    """(our arguments, PETSc options). A PETSc option is ``-granfail_<name>``
+    with an optional value; any other single-dash word is an error."""
+    from ._petsc import PROJECT_PREFIX
     ours, petsc = [], []
-    it = list(argv)
     k = 0
-    while k < len(it):
-        a = it[k]
-        if a.startswith("-") and not a.startswith("--") and len(a) > 2 and not _is_number(a):
+    while k < len(argv):
+        a = argv[k]
+        if a.startswith("-") and not a.startswith("--") and len(a) > 1 and not _is_number(a):
+            if not a[1:].startswith(PROJECT_PREFIX):
+                hint = f" (did you mean -{a}?)" if len(a) > 2 else ""
+                raise CLIError(f"unknown option {a}{hint}; PETSc options must start with -{PROJECT_PREFIX}")
             petsc.append(a)
-            if k + 1 < len(it) and (not it[k + 1].startswith("-") or _is_number(it[k + 1])):
-                petsc.append(it[k + 1])
+            if k + 1 < len(argv) and (not argv[k + 1].startswith("-") or _is_number(argv[k + 1])):
+                petsc.append(argv[k + 1])
                 k += 1
         else:
             ours.append(a)
@@ -38,7 +96,7 @@ def _split_petsc_args(argv):
     return ours, petsc
 
 
-def _is_number(s):
+def _is_number(s) -> bool:
     try:
         float(s)
         return True
@@ -46,33 +104,145 @@ def _is_number(s):
         return False
 
 
-def _parse_value(v: str):
-    for conv in (int, float):
+# --------------------------------------------------------------------------- signals
+
+class StopRequest:
+    """SIGTERM (a batch system's time limit, ``scancel``) and the first Ctrl-C
+    ask the run to stop at the next chunk boundary, where it writes a
+    checkpoint; a second Ctrl-C stops at once."""
+
+    def __init__(self):
+        self.signal = None
+
+    def __call__(self) -> bool:
+        return self.signal is not None
+
+    def _handler(self, signum, frame):
+        if self.signal is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signal = signum
+
+    def __enter__(self):
+        self._old = {s: signal.signal(s, self._handler) for s in (signal.SIGTERM, signal.SIGINT)}
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        return False
+
+
+# --------------------------------------------------------------------------- progress
+
+class LoadBar:
+    """Progress of a loading run toward failure: loading time, R, events and
+    speed; once failure is detected it says so and counts down the tail."""
+
+    def __init__(self, quiet: bool, desc: str):
+        self.quiet, self.desc = quiet, desc
+        self.bar = None
+        self.announced = False
+        self.t = 0.0
+        if quiet or not sys.stderr.isatty():
+            return
         try:
-            return conv(v)
-        except ValueError:
-            pass
-    if v.lower() in ("true", "false"):
-        return v.lower() == "true"
-    if v.lower() in ("none", "null"):
-        return None
-    return v
+            from tqdm import tqdm
+        except ImportError:
+            return
+        self.bar = tqdm(total=None, desc=desc, unit="t", leave=False, dynamic_ncols=True,
+                        bar_format="{desc}: t = {n:.1f} [{elapsed}, {rate_fmt}] {postfix}")
+
+    def __call__(self, p) -> None:
+        if p.failure_time is not None and not self.announced:
+            self.announced = True
+            msg = (f"{self.desc}: failure detected at loading time {p.failure_time:.3f}; "
+                   f"running the tail to {p.stop_time:.1f}")
+            if self.bar is not None:
+                self.bar.write(msg, file=sys.stderr)
+                self.bar.total = p.stop_time
+                self.bar.bar_format = "{desc}: {percentage:3.0f}%|{bar}| t = {n:.1f}/{total:.1f} {postfix}"
+            elif not self.quiet:
+                print(msg, file=sys.stderr)
+        if self.bar is not None:
+            self.bar.update(p.time - self.t)
+            self.bar.set_postfix_str(f"R = {p.R:.3f}, {p.events} events, E_kin = {p.ekin:.2e}", refresh=False)
+        self.t = p.time
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
 
 
-def _load_config(path):
-    if path is None:
-        return {}
-    if not os.path.exists(path):
-        raise CLIError(f"--config {path}: no such file")
-    with open(path, "rb") as fh:
-        if path.endswith(".json"):
-            return json.load(fh)
-        import tomllib
-        return tomllib.load(fh)
+def _prep_bar(quiet: bool, total: float, dt: float):
+    if quiet or not sys.stderr.isatty():
+        return None, None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None, None
+    bar = tqdm(total=total, desc="prepare", unit="t", leave=False, dynamic_ncols=True,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| t = {n:.1f}/{total:.0f} [{elapsed}<{remaining}]")
+    return bar, (lambda k: bar.update(k * dt))
 
 
-def _check_out_dir(out: str, overwrite: bool) -> None:
-    """Fail before any computation if the output folder cannot take the run."""
+def _say(args, msg: str) -> None:
+    if not getattr(args, "quiet", False):
+        print(msg, file=sys.stderr)
+
+
+# --------------------------------------------------------------------------- run and resume
+
+SHORTHANDS = {"n": "scene.n", "seed": "scene.seed", "t_max": "loading.t_max", "tail": "loading.tail"}
+
+
+def build_config(args):
+    """The checked configuration of ``run``: file, then ``--set``, then the
+    shorthand flags, each conflict refused."""
+    from . import config as C
+    cfg = C.read_config_file(args.config) if args.config else C.Config()
+    set_keys = {}
+    for item in args.set or []:
+        key = C.apply_override(cfg, item)
+        set_keys[key] = item
+    for flag, key in SHORTHANDS.items():
+        value = getattr(args, flag)
+        if value is None:
+            continue
+        section, _, name = key.rpartition(".")
+        current = cfg.section(section).get(name)
+        if current is not None and current != value:
+            source = f"--set {set_keys[key]}" if key in set_keys else f"{key} = {current!r} in {args.config}"
+            raise CLIError(f"--{flag.replace('_', '-')} {value} contradicts {source}; give it once")
+        cfg.section(section)[name] = float(value) if flag in ("t_max", "tail") else value
+    return C.build(cfg)
+
+
+def _outputs(args, outcome, wall):
+    from .recording import RunFileError
+    s = outcome.summary
+    if not args.no_plot:
+        try:
+            from .figures import plot_run_file
+            png = plot_run_file(outcome.run_path)
+            _say(args, f"figure: {png}")
+        except (ImportError, RunFileError, OSError, ValueError) as e:
+            _say(args, f"warning: run.png not drawn ({e})")
+    if s["failure_detected"]:
+        _say(args, f"failure at loading time {s['failure_time']:.4f}, R = {s['R_failure']:.4f}; "
+                   f"{s['events']} events, {s['steps']} steps, {wall:.1f} s")
+    else:
+        _say(args, f"no failure detected ({s['stopped_because']}); {s['events']} events, {wall:.1f} s")
+    _say(args, f"wrote {outcome.run_path} and {os.path.join(os.path.dirname(outcome.run_path), 'summary.json')}")
+    emit_json(args.json, s)
+
+
+def cmd_run(args) -> int:
+    from .api import check_memory, run_to_folder
+    from .protocols import Interrupted, LoadInterrupted
+    params, prep, loading = build_config(args)
+    check_memory(params)
+    check_json_target(args.json)
+    out = args.out
     if os.path.exists(out) and not os.path.isdir(out):
         raise CLIError(f"--out {out}: exists and is not a folder")
     try:
@@ -81,188 +251,108 @@ def _check_out_dir(out: str, overwrite: bool) -> None:
         raise CLIError(f"--out {out}: cannot create the output folder ({e.strerror})") from None
     if not os.access(out, os.W_OK | os.X_OK):
         raise CLIError(f"--out {out}: the output folder is not writable")
-    for name in ("run.h5", "summary.json"):
-        p = os.path.join(out, name)
-        if os.path.exists(p) and not overwrite:
-            raise CLIError(f"--out {out}: {name} exists already (use --overwrite to replace it)")
-
-
-def _write_json_atomic(path, obj):
-    tmp = path + ".part"
-    with open(tmp, "w") as fh:
-        json.dump(obj, fh, indent=2, sort_keys=False)
-        fh.write("\n")
-    os.replace(tmp, path)
-
-
-def _progress_bar(total, desc, unit):
-    """A tqdm bar on a terminal, nothing otherwise."""
-    if not sys.stderr.isatty():
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return None
-    return tqdm(total=total, desc=desc, unit=unit, leave=False, dynamic_ncols=True,
-                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.0f} {unit} [{elapsed}<{remaining}]")
-
-
-class _Terminated(Exception):
-    pass
-
-
-def cmd_run(args) -> int:
-    from .params import ParameterError, from_mapping
-    from .protocols import FailureCriterion, LoadingProtocol, PreparationProtocol, load, prepare
-    from .recording import RunWriter
-
-    cfg = _load_config(args.config)
-    scene_cfg = dict(cfg.get("scene", {}))
-    prep_cfg = dict(cfg.get("preparation", {}))
-    load_cfg = dict(cfg.get("loading", {}))
-    fail_cfg = dict(load_cfg.pop("failure", {}) or {})
-    extra = set(cfg) - {"scene", "preparation", "loading"}
-    if extra:
-        raise CLIError(f"--config: unknown section(s) {', '.join(sorted(extra))} "
-                       "(expected scene, preparation, loading)")
-    for item in args.set or []:
-        if "=" not in item:
-            raise CLIError(f"--set {item!r}: expected section.key=value, e.g. loading.t_max=2000")
-        key, val = item.split("=", 1)
-        section, _, name = key.partition(".")
-        target = {"scene": scene_cfg, "preparation": prep_cfg, "loading": load_cfg, "failure": fail_cfg}.get(section)
-        if target is None or not name:
-            raise CLIError(f"--set {item!r}: the key must start with scene., preparation., loading. or failure.")
-        target[name] = _parse_value(val)
-    scene_cfg["n"] = args.n
-    scene_cfg["seed"] = args.seed
-    if args.t_max is not None:
-        load_cfg["t_max"] = args.t_max
-    if args.tail is not None:
-        load_cfg["tail"] = args.tail
-    try:
-        params = from_mapping(scene_cfg)
-        prep_proto = PreparationProtocol(**prep_cfg)
-        load_proto = LoadingProtocol(failure=FailureCriterion(**fail_cfg), **load_cfg)
-    except TypeError as e:
-        raise CLIError(f"unknown configuration key: {e}") from None
-    except ParameterError as e:
-        raise CLIError(str(e)) from None
-    _check_out_dir(args.out, args.overwrite)
-    run_path = os.path.join(args.out, "run.h5")
-    t_wall = time.perf_counter()
-
-    def on_term(signum, frame):
-        raise _Terminated()
-
-    old = signal.signal(signal.SIGTERM, on_term)
-    writer = RunWriter(run_path, params)
-    complete = False
-    try:
-        if not args.quiet:
-            print(f"granfail run: N={params.n} seed={params.seed} dt={params.time_step:.4g} "
-                  f"L={params.box_length:.4g} f0={params.f0:.4g}", file=sys.stderr)
-        bar = None if args.quiet else _progress_bar(prep_proto.compress_time + prep_proto.settle_time,
-                                                    "prepare", "t")
-        dt = params.time_step
-        state, report = prepare(params, prep_proto,
-                                progress=(lambda k: bar.update(k * dt)) if bar else None)
-        if bar:
+    _say(args, f"granfail run: N={params.n} seed={params.seed} dt={params.time_step:.4g} "
+               f"L={params.box_length:.4g} f0={params.f0:.4g} -> {out}")
+    t0 = time.perf_counter()
+    bar = LoadBar(args.quiet, "load")
+    pbar, pprog = _prep_bar(args.quiet, prep.compress_time + prep.settle_time, params.time_step)
+    with StopRequest() as stop:
+        try:
+            outcome = run_to_folder(params, prep, loading, out, overwrite=args.overwrite,
+                                    progress=bar, prep_progress=pprog, interrupt=stop)
+        except LoadInterrupted as e:
             bar.close()
-        writer.set_attrs(preparation=report.to_dict(), loading=load_proto.to_dict())
-        if not args.quiet:
-            if not report.jammed:
-                print(f"warning: the box was still shrinking after {report.compress_time_used:.1f} time units "
-                      "of compression; raise preparation.max_compress_time", file=sys.stderr)
-            print(f"prepared: KE after compression {report.ke_after_compression:.3e}, after settling "
-                  f"{report.ke_after_settling:.3e}, box {report.box[0]:.4f} x {report.box[1]:.4f}, "
-                  f"{report.n_contacts} contacts", file=sys.stderr)
-        bar = None if args.quiet else _progress_bar(load_proto.t_max, "load", "t")
-        last = [0.0]
-
-        def prog(t):
-            bar.update(t - last[0])
-            last[0] = t
-
-        result = load(state, params, load_proto, recorder=writer, progress=prog if bar else None)
-        if bar:
+            print(f"granfail run: stopped by signal {stop.signal}; checkpoint at loading time "
+                  f"{e.checkpoint.state.time - e.checkpoint.t_start:.3f} written; continue with: "
+                  f"granfail resume {out}", file=sys.stderr)
+            return 128 + int(stop.signal or 15)
+        except Interrupted:
+            print(f"granfail run: stopped by signal {stop.signal} during the preparation; nothing to resume",
+                  file=sys.stderr)
+            return 128 + int(stop.signal or 15)
+        finally:
             bar.close()
-        complete = True
-    except _Terminated:
-        path = writer.close(complete=False)
-        print(f"granfail run: terminated; partial run kept in {path}", file=sys.stderr)
-        return 143
-    finally:
-        signal.signal(signal.SIGTERM, old)
-        if writer._f is not None:
-            writer.close(complete=complete)
-    summary = {
-        "n": params.n, "seed": params.seed, "dt": params.time_step,
-        "box_length": params.box_length, "f0": params.f0,
-        "loading_rate": load_proto.loading_rate(params),
-        "ke_after_compression": report.ke_after_compression,
-        "ke_after_settling": report.ke_after_settling,
-        "prepared_box": list(report.box),
-        "compress_time_used": report.compress_time_used,
-        "jammed": report.jammed,
-        "failure_detected": result.failure_detected,
-        "failure_time": result.failure_time,
-        "R_failure": result.failure_R,
-        "stopped_because": result.stopped_because,
-        "events": len(result.events),
-        "steps": report.steps + result.steps,
-        "wall_time": time.perf_counter() - t_wall,
-        "run_file": "run.h5",
-    }
-    _write_json_atomic(os.path.join(args.out, "summary.json"), summary)
-    print(json.dumps(summary, indent=2))
+            if pbar is not None:
+                pbar.close()
+    _outputs(args, outcome, time.perf_counter() - t0)
     return 0
 
 
 def cmd_resume(args) -> int:
-    """Continue the loading of a run (complete or a .part left by a kill) from
-    one of its snapshots; the continuation is bitwise the original trajectory."""
-    from .protocols import FailureCriterion, LoadingProtocol, load
-    from .recording import RunFile, RunFileError, RunWriter
+    """Continue an unfinished run (killed, or stopped by SIGTERM or Ctrl-C) in
+    place, from its last checkpoint; the result is the uninterrupted run's. A
+    finished run is reported as finished and left as it is."""
+    from .api import resume_run
+    from .protocols import LoadInterrupted
+    check_json_target(args.json)
+    t0 = time.perf_counter()
+    bar = LoadBar(args.quiet, "resume")
+    with StopRequest() as stop:
+        try:
+            outcome = resume_run(args.run, progress=bar, interrupt=stop)
+        except LoadInterrupted as e:
+            bar.close()
+            print(f"granfail resume: stopped by signal {stop.signal}; checkpoint at loading time "
+                  f"{e.checkpoint.state.time - e.checkpoint.t_start:.3f} written; resume again to continue",
+                  file=sys.stderr)
+            return 128 + int(stop.signal or 15)
+        finally:
+            bar.close()
+    if outcome.was_finished:
+        _say(args, f"granfail resume: {outcome.run_path} is finished already "
+                   f"({outcome.summary['stopped_because']}); nothing to do")
+        args.no_plot = True
+    _outputs(args, outcome, time.perf_counter() - t0)
+    return 0
 
+
+# --------------------------------------------------------------------------- plot and config
+
+def cmd_plot(args) -> int:
+    """Draw a run: its series (E_kin, R, eps_d, sliding contacts against
+    loading time; the default) or, with --at, the packing of one snapshot."""
+    from .figures import plot_packing_file, plot_run_file
+    from .runfile import RunFile, resolve_run_path
+    run_path = resolve_run_path(args.run)
+    with RunFile(run_path) as rf:
+        if args.at is not None:
+            t = _parse_time(args.at, rf)
+            snap = rf.snapshot_before(t)
+    if args.at is None:
+        path = plot_run_file(run_path, args.out)
+        print(path)
+        return 0
+    path, t_snap = plot_packing_file(run_path, t, args.out)
+    print(f"{path}: snapshot {snap[0]} ({snap[2]}) at loading time {t_snap:.6g}", file=sys.stderr)
+    print(path)
+    return 0
+
+
+def _parse_time(text: str, rf) -> float:
+    """A loading time inside the run ('failure' for the failure time)."""
+    import math
+    if text in ("failure", "trigger"):
+        if rf.failure_time is None:
+            raise CLIError(f"--at {text}: the run has no detected failure")
+        return rf.failure_time
     try:
-        rf = RunFile(args.run)
-    except RunFileError as e:
-        raise CLIError(str(e)) from None
-    with rf:
-        info = rf.snapshot_info()
-        if not info:
-            raise CLIError(f"{args.run}: the run has no snapshot to resume from")
-        names = [n for n, *_ in info]
-        name = names[-1] if args.snapshot == "latest" else args.snapshot
-        if name not in names:
-            raise CLIError(f"--snapshot {name}: not in {args.run} (has {', '.join(names)})")
-        params = rf.params
-        attrs = rf.attrs
-        lp = json.loads(attrs["loading"])
-        lp["failure"] = FailureCriterion(**lp.get("failure", {}))
-        proto = LoadingProtocol(**lp)
-        state = rf.snapshot(name)
-        t_start = rf.t_start
-        ref_box = tuple(attrs["reference_box"])
-    _check_out_dir(args.out, args.overwrite)
-    writer = RunWriter(os.path.join(args.out, "run.h5"), params)
-    ok = False
-    try:
-        writer.set_attrs(preparation=json.loads(attrs.get("preparation", "{}")), loading=proto.to_dict(),
-                         resumed_from=f"{os.path.abspath(args.run)}:{name}")
-        writer.set_reference(t_start, ref_box)
-        result = load(state, params, proto, recorder=writer, t_start=t_start)
-        ok = True
-    finally:
-        writer.close(complete=ok)
-    summary = {"n": params.n, "seed": params.seed, "resumed_from": f"{args.run}:{name}",
-               "failure_detected": result.failure_detected, "failure_time": result.failure_time,
-               "R_failure": result.failure_R, "stopped_because": result.stopped_because,
-               "events": len(result.events), "steps": result.steps, "wall_time": result.wall_time,
-               "run_file": "run.h5"}
-    _write_json_atomic(os.path.join(args.out, "summary.json"), summary)
-    print(json.dumps(summary, indent=2))
+        t = float(text)
+    except ValueError:
+        raise CLIError(f"--at {text!r}: expected a loading time or 'failure'") from None
+    times = rf.snapshot_times()
+    if not math.isfinite(t) or t < times.min() - 1e-9 or t > times.max() + 1e-9:
+        raise CLIError(f"--at {text}: outside the run, whose snapshots span loading times "
+                       f"{times.min():.6g} to {times.max():.6g}")
+    return t
+
+
+def cmd_config(args) -> int:
+    from .config import defaults_table, defaults_toml
+    if args.json is not None:
+        check_json_target(args.json)
+        emit_json(args.json, defaults_table())
+    else:
+        sys.stdout.write(defaults_toml())
     return 0
 
 
@@ -270,74 +360,112 @@ def cmd_bench(args) -> int:
     if args.what == "dem":
         from .bench_dem import main as bench_main
     else:
-        try:
-            from .bench_svd import main as bench_main
-        except ImportError as e:
-            raise CLIError(f"bench svd is not available: {e}") from None
+        from .bench_svd import main as bench_main
     return bench_main(args.rest)
 
 
+# --------------------------------------------------------------------------- the parser
+
 def build_parser():
-    p = argparse.ArgumentParser(prog="granfail", description="What triggers failure in frictional granular "
-                                "packings: a 2D DEM in a biaxial box, and the stiffness-matrix analysis of its "
-                                "packings with PETSc/SLEPc (Welker & McNamara, PRE 79, 061305).")
     from . import __version__
+    p = _Parser(prog="granfail", description="What triggers failure in frictional granular packings: a 2D DEM "
+                "in a biaxial box, and the stiffness-matrix analysis of its packings with PETSc/SLEPc "
+                "(Welker & McNamara, PRE 79, 061305).", epilog=__doc__.split("\n\n")[1])
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("--version", action="version", version=f"granfail {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("run", help="prepare a packing and load it until failure",
-                       description="Prepare (Sec. II D) and load (Sec. II E) one packing; writes DIR/run.h5 "
-                                   "and DIR/summary.json.")
-    r.add_argument("--n", type=int, default=16, help="number of grains (default 16)")
-    r.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    r.add_argument("--out", default="runs/run", help="output folder (default runs/run)")
-    r.add_argument("--config", help="TOML or JSON file with [scene], [preparation], [loading], [loading.failure]")
+                       description="Prepare (Sec. II D) and load (Sec. II E) one packing into DIR: run.h5, "
+                                   "summary.json and run.png.")
+    r.add_argument("--n", type=int, help="number of grains (shorthand for --set scene.n=N; default 16)")
+    r.add_argument("--seed", type=int, help="random seed (shorthand for --set scene.seed=S; default 0)")
+    r.add_argument("--out", default=os.path.join("runs", "run"), metavar="DIR",
+                   help="run folder (default runs/run)")
+    r.add_argument("--config", metavar="FILE", help="TOML or JSON file with [scene], [preparation], [loading], "
+                                                    "[loading.failure] (granfail config --defaults lists the keys)")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
-                   help="override one setting, e.g. --set loading.t_max=2000 --set scene.mu=0.5")
-    r.add_argument("--t-max", type=float, help="longest loading time")
-    r.add_argument("--tail", type=float, help="loading time kept after a detected failure")
-    r.add_argument("--overwrite", action="store_true", help="replace an existing run in --out")
+                   help="set one key, e.g. --set loading.t_max=2000 --set loading.failure.ke_factor=50")
+    r.add_argument("--t-max", type=float, help="longest loading time (shorthand for --set loading.t_max=T)")
+    r.add_argument("--tail", type=float, help="loading time kept after a failure (--set loading.tail=T)")
+    r.add_argument("--overwrite", action="store_true", help="replace a run (finished or not) in --out")
     r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.add_argument("--no-plot", action="store_true", help="do not draw run.png")
+    add_json(r, "the summary")
     r.set_defaults(func=cmd_run)
 
-    rs = sub.add_parser("resume", help="continue a run's loading from one of its snapshots",
+    rs = sub.add_parser("resume", help="continue an interrupted run from its last checkpoint",
                         description=cmd_resume.__doc__)
-    rs.add_argument("run", help="run file (run.h5, or run.h5.part of an interrupted run)")
-    rs.add_argument("--snapshot", default="latest", help="snapshot name (see the run file), default latest")
-    rs.add_argument("--out", required=True, help="output folder of the continuation")
-    rs.add_argument("--overwrite", action="store_true")
+    rs.add_argument("run", metavar="RUN", help="run folder (or its run.h5)")
+    rs.add_argument("--quiet", action="store_true", help="no progress output")
+    rs.add_argument("--no-plot", action="store_true", help="do not draw run.png")
+    add_json(rs, "the summary")
     rs.set_defaults(func=cmd_resume)
 
     from . import analyze
     analyze.register(sub)
 
+    pl = sub.add_parser("plot", help="draw a run's series, or the packing of one snapshot",
+                        description=cmd_plot.__doc__)
+    pl.add_argument("run", metavar="RUN", help="run folder (or its run.h5)")
+    pl.add_argument("--at", metavar="TIME|failure", help="draw the packing of the snapshot at or before this "
+                                                         "loading time")
+    pl.add_argument("--out", metavar="PNG", help="figure path (default: beside the run file)")
+    pl.set_defaults(func=cmd_plot)
+
+    c = sub.add_parser("config", help="list every configuration key with its default and meaning",
+                       description="Print every configuration key with its default, type and meaning, as a "
+                                   "TOML file to start from (or as JSON with --json).")
+    c.add_argument("--defaults", action="store_true", required=True, help="print the defaults")
+    add_json(c, "the table of keys")
+    c.set_defaults(func=cmd_config)
+
     b = sub.add_parser("bench", help="benchmarks: dem (stepping speed) or svd (singular triplets)")
     b.add_argument("what", choices=["dem", "svd"])
-    b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see granfail bench dem --help)")
+    b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (granfail bench dem --help)")
     b.set_defaults(func=cmd_bench)
     return p
 
 
+def _command_key(argv) -> object:
+    words = [a for a in argv if not a.startswith("-")]
+    if words[:1] == ["bench"] and len(words) > 1:
+        return ("bench", words[1])
+    return words[0] if words else None
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] == "bench":
-        ours, petsc = argv, []
-    else:
-        ours, petsc = _split_petsc_args(argv)
-    if petsc:
-        from . import _petsc  # noqa: F401  (sets PETSC_DIR; imports petsc4py lazily)
-        _petsc.init(["granfail"] + petsc)
-    parser = build_parser()
-    args = parser.parse_args(ours)
     from .params import ParameterError
+    from .recording import RunFileError
+    prog = "granfail"
+    key = _command_key(argv)
+    prog = f"granfail {key if isinstance(key, str) else ' '.join(key)}" if key else prog
     try:
-        return int(args.func(args) or 0)
-    except CLIError as e:
-        print(f"granfail {args.command}: error: {e}", file=sys.stderr)
+        ours, petsc = split_petsc_args(argv)
+        if petsc and key not in PETSC_COMMANDS:
+            raise CLIError(f"{petsc[0]}: PETSc options are accepted only by granfail analyze and granfail "
+                           "bench svd")
+        if petsc:
+            from . import _petsc
+            try:
+                _petsc.init(["granfail"] + petsc)
+            except ValueError as e:
+                raise CLIError(str(e)) from None
+        args = build_parser().parse_args(ours)
+        rc = int(args.func(args) or 0)
+        if petsc and key == ("bench", "svd"):
+            from .analyze import _unused_project_options
+            unused = _unused_project_options()
+            if unused:
+                raise CLIError("option(s) " + ", ".join("-" + n for n in unused) + " were not used by any solver")
+        return rc
+    except (CLIError, ParameterError, RunFileError, JSONTargetError) as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
-    except ParameterError as e:
-        print(f"granfail {args.command}: error: {e}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

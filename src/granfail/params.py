@@ -20,7 +20,14 @@ __all__ = [
     "SceneParams",
     "stable_time_step",
     "from_mapping",
+    "check_real",
+    "check_int",
+    "estimated_memory",
+    "MAX_SEED",
 ]
+
+#: seeds are stored as 64-bit integers in run files
+MAX_SEED = 2 ** 63 - 1
 
 
 class ParameterError(ValueError):
@@ -30,6 +37,29 @@ class ParameterError(ValueError):
 def _check(cond: bool, name: str, value, why: str) -> None:
     if not cond:
         raise ParameterError(f"{name}={value!r}: {why}")
+
+
+def _is_real(v) -> bool:
+    # a bool is an int to Python, never a number to a researcher
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def check_real(name: str, v, positive: bool = False, allow_zero: bool = False) -> None:
+    """``v`` is a finite real number (not a bool), > 0 if ``positive``
+    (>= 0 if ``allow_zero`` too), else any finite value."""
+    if not _is_real(v) or not math.isfinite(v):
+        raise ParameterError(f"{name}={v!r}: must be a finite number")
+    if positive and not (v >= 0 if allow_zero else v > 0):
+        raise ParameterError(f"{name}={v!r}: must be {'>= 0' if allow_zero else '> 0'}")
+
+
+def check_int(name: str, v, minimum: int | None = None, maximum: int | None = None) -> None:
+    """``v`` is an int (not a bool) in [minimum, maximum]."""
+    ok = isinstance(v, int) and not isinstance(v, bool)
+    if not ok or (minimum is not None and v < minimum) or (maximum is not None and v > maximum):
+        lo = "" if minimum is None else f" >= {minimum}"
+        hi = "" if maximum is None else f" <= {maximum}"
+        raise ParameterError(f"{name}={v!r}: must be an integer{lo}{' and' if lo and hi else ''}{hi}")
 
 
 @dataclass(frozen=True)
@@ -50,11 +80,11 @@ class ContactLaw:
     def __post_init__(self):
         for name in ("kn", "kt"):
             v = getattr(self, name)
-            _check(_finite(v) and v > 0, name, v, "a spring stiffness must be a finite positive number")
+            _check(_finite(v) and v > 0, name, v, "a spring stiffness must be a finite number > 0")
         for name in ("gamma_n", "gamma_t"):
             v = getattr(self, name)
-            _check(_finite(v) and v >= 0, name, v, "a damping coefficient must be finite and >= 0")
-        _check(_finite(self.mu) and self.mu >= 0, "mu", self.mu, "the friction coefficient must be finite and >= 0")
+            _check(_finite(v) and v >= 0, name, v, "a damping coefficient must be a finite number >= 0")
+        _check(_finite(self.mu) and self.mu >= 0, "mu", self.mu, "the friction coefficient must be a finite number >= 0")
 
 
 @dataclass(frozen=True)
@@ -72,7 +102,7 @@ class WallSpec:
 
     def __post_init__(self):
         v = self.mass_per_length
-        _check(_finite(v) and v > 0, "wall_mass_per_length", v, "must be a finite positive number")
+        _check(_finite(v) and v > 0, "wall_mass_per_length", v, "must be a finite number > 0")
 
 
 @dataclass(frozen=True)
@@ -101,8 +131,8 @@ class SceneParams:
     def __post_init__(self):
         _check(isinstance(self.n, int) and not isinstance(self.n, bool) and self.n >= 2, "n", self.n,
                "a packing needs at least 2 grains (an integer)")
-        _check(isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0, "seed",
-               self.seed, "the seed must be a non-negative integer")
+        _check(isinstance(self.seed, int) and not isinstance(self.seed, bool) and 0 <= self.seed <= MAX_SEED,
+               "seed", self.seed, f"the seed must be an integer in [0, {MAX_SEED}]")
         _check(_finite(self.r_min) and self.r_min > 0, "r_min", self.r_min, "radii must be positive")
         _check(_finite(self.r_max) and self.r_max >= self.r_min, "r_max", self.r_max, "must be >= r_min")
         _check(_finite(self.v_init) and self.v_init >= 0, "v_init", self.v_init, "must be finite and >= 0")
@@ -113,7 +143,7 @@ class SceneParams:
             _check(_finite(self.skin) and self.skin > 0, "skin", self.skin, "the neighbour-list skin must be positive")
         limit = stable_time_step(self)
         if self.dt is not None:
-            _check(_finite(self.dt) and self.dt > 0, "dt", self.dt, "the time step must be positive")
+            _check(_finite(self.dt) and self.dt > 0, "dt", self.dt, "the time step must be a finite number > 0")
             _check(self.dt <= limit, "dt", self.dt,
                    f"above the stability limit {limit:.4g} of the explicit integrator for this contact law, "
                    "grain sizes and wall mass")
@@ -151,10 +181,19 @@ class SceneParams:
 
 
 def _finite(v) -> bool:
-    try:
-        return math.isfinite(float(v))
-    except (TypeError, ValueError):
-        return False
+    return _is_real(v) and math.isfinite(v)
+
+
+#: bytes per grain a loading run needs at most (State arrays, the kernel's
+#: neighbour list and cells, the in-memory snapshots before failure; measured
+#: peak RSS growth at N = 65536 is about 2.5 kB per grain, this is a bound)
+BYTES_PER_GRAIN = 6000
+BYTES_BASE = 200 * 2 ** 20
+
+
+def estimated_memory(n: int) -> int:
+    """Upper estimate of the memory (bytes) one run of ``n`` grains needs."""
+    return BYTES_BASE + BYTES_PER_GRAIN * int(n)
 
 
 def _oscillator_limit(k: float, gamma: float, m: float) -> float:

@@ -8,27 +8,30 @@ a fixed fraction of the run whatever N is.
 """
 from __future__ import annotations
 
-import math
 import time as _time
 from collections import deque
 from dataclasses import asdict, dataclass, field
 
-import numpy as np
 
 from .contacts import FRICTIONLESS, STICKING, EventLog
+from .failure import DetectorState, FailureCriterion, FailureDetector
 from .kernel import DAMP_CENTRE_OF_MASS, DAMP_GRAINS, DAMP_NONE, KernelParams, Stepper
-from .params import ParameterError, SceneParams
-from .recording import Series, observables
+from .observables import Series, observables
+from .params import ParameterError, SceneParams, check_int, check_real
 from .scene import BOTTOM, TOP, State, initial_state
 
 __all__ = ["PreparationProtocol", "PreparationReport", "prepare", "FailureCriterion", "LoadingProtocol",
-           "LoadResult", "load", "loading_kernel_params", "switch_friction_on"]
+           "LoadResult", "LoadCheckpoint", "LoadProgress", "Interrupted", "LoadInterrupted", "PreparationInterrupted", "load", "loading_kernel_params",
+           "switch_friction_on", "loading_force"]
 
 
 def _positive(name, v, allow_zero=False):
-    ok = isinstance(v, (int, float)) and math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
-    if not ok:
-        raise ParameterError(f"{name}={v!r}: must be a finite {'non-negative' if allow_zero else 'positive'} number")
+    check_real(name, v, positive=True, allow_zero=allow_zero)
+
+
+def _boolean(name, v):
+    if not isinstance(v, bool):
+        raise ParameterError(f"{name}={v!r}: must be true or false")
 
 
 @dataclass(frozen=True)
@@ -57,6 +60,7 @@ class PreparationProtocol:
         _positive("settle_time", self.settle_time, allow_zero=True)
         _positive("damping_rate", self.damping_rate, allow_zero=True)
         _positive("jam_tolerance", self.jam_tolerance)
+        _boolean("record_events", self.record_events)
         if self.max_compress_time is not None:
             _positive("max_compress_time", self.max_compress_time)
 
@@ -101,7 +105,15 @@ def switch_friction_on(state: State) -> None:
     state.contact_ft[m] = 0.0
 
 
-def _run_for(stepper: Stepper, kp: KernelParams, nsteps: int, chunk: int, progress=None):
+class Interrupted(Exception):
+    """A protocol was asked to stop by its ``interrupt`` callable."""
+
+
+class PreparationInterrupted(Interrupted):
+    """The preparation was stopped; it has no checkpoint (it is rerun whole)."""
+
+
+def _run_for(stepper: Stepper, kp: KernelParams, nsteps: int, chunk: int, progress=None, interrupt=None):
     logs = []
     left = nsteps
     while left > 0:
@@ -111,6 +123,8 @@ def _run_for(stepper: Stepper, kp: KernelParams, nsteps: int, chunk: int, progre
             logs.append(ev)
         if progress is not None:
             progress(done)
+        if interrupt is not None and interrupt():
+            raise PreparationInterrupted("preparation interrupted")
     return EventLog.concatenate(logs)
 
 
@@ -120,12 +134,13 @@ def _box_area(state: State) -> float:
 
 
 def prepare(params: SceneParams, protocol: PreparationProtocol = PreparationProtocol(),
-            state: State | None = None, progress=None) -> tuple[State, PreparationReport]:
+            state: State | None = None, progress=None, interrupt=None) -> tuple[State, PreparationReport]:
     """Prepare a packing (Sec. II D) from ``initial_state(params)``.
 
     Returns the state (friction switched on, ready for :func:`load`) and a
     :class:`PreparationReport`. ``progress``, if given, is called with the
-    number of steps done after each chunk.
+    number of steps done after each chunk; ``interrupt``, if given, is asked
+    after each chunk whether to stop (:class:`PreparationInterrupted`).
     """
     t0 = _time.perf_counter()
     state = initial_state(params) if state is None else state
@@ -140,9 +155,9 @@ def prepare(params: SceneParams, protocol: PreparationProtocol = PreparationProt
     n2 = int(round(protocol.settle_time / dt))
     # stage 1, and its extension while the box still shrinks (judged over the last time unit)
     first = max(0, n1 - chunk)
-    ev1 = [_run_for(stepper, kp1, first, chunk, progress)]
+    ev1 = [_run_for(stepper, kp1, first, chunk, progress, interrupt)]
     area_before = _box_area(state)
-    ev1.append(_run_for(stepper, kp1, n1 - first, chunk, progress))
+    ev1.append(_run_for(stepper, kp1, n1 - first, chunk, progress, interrupt))
     limit = int(round(protocol.compression_limit(params) / dt))
     while True:
         area = _box_area(state)
@@ -150,10 +165,10 @@ def prepare(params: SceneParams, protocol: PreparationProtocol = PreparationProt
         if jammed or n1 + chunk > limit:
             break
         area_before = area
-        ev1.append(_run_for(stepper, kp1, chunk, chunk, progress))
+        ev1.append(_run_for(stepper, kp1, chunk, chunk, progress, interrupt))
         n1 += chunk
     ke1 = state.kinetic_energy()
-    ev2 = _run_for(stepper, kp2, n2, chunk, progress)
+    ev2 = _run_for(stepper, kp2, n2, chunk, progress, interrupt)
     ke2 = state.kinetic_energy()
     switch_friction_on(state)
     report = PreparationReport(
@@ -163,29 +178,6 @@ def prepare(params: SceneParams, protocol: PreparationProtocol = PreparationProt
         n_contacts=int(state.contact_i.size), n_wall_contacts=int(state.wall_contact_grain.size),
         events=EventLog.concatenate(ev1 + [ev2]))
     return state, report
-
-
-@dataclass(frozen=True)
-class FailureCriterion:
-    """When loading counts as failed: the kinetic energy exceeds ``ke_factor``
-    times its baseline (the median over the preceding ``baseline_window``,
-    ending ``baseline_gap`` before now and refreshed every ``baseline_gap``,
-    never below ``ke_floor``), and within
-    ``confirm_window`` after that crossing the deviatoric strain (Eq. 33)
-    moves by more than ``strain_jump``. The failure time is the crossing."""
-
-    ke_factor: float = 100.0
-    baseline_window: float = 20.0
-    baseline_gap: float = 1.0
-    ke_floor: float = 1e-14
-    strain_jump: float = 2e-3
-    confirm_window: float = 5.0
-
-    def __post_init__(self):
-        for k, v in asdict(self).items():
-            _positive(k, v)
-        if self.ke_factor <= 1:
-            raise ParameterError(f"ke_factor={self.ke_factor!r}: must be > 1")
 
 
 @dataclass(frozen=True)
@@ -217,8 +209,11 @@ class LoadingProtocol:
         _positive("record_interval", self.record_interval)
         _positive("snapshot_interval", self.snapshot_interval)
         _positive("pre_failure_interval", self.pre_failure_interval)
-        if not isinstance(self.pre_failure_snapshots, int) or self.pre_failure_snapshots < 0:
-            raise ParameterError(f"pre_failure_snapshots={self.pre_failure_snapshots!r}: must be an integer >= 0")
+        check_int("pre_failure_snapshots", self.pre_failure_snapshots, minimum=0)
+        _boolean("stop_at_failure", self.stop_at_failure)
+        _boolean("record_events", self.record_events)
+        if not isinstance(self.failure, FailureCriterion):
+            raise ParameterError(f"failure={self.failure!r}: must be a FailureCriterion")
 
     def loading_rate(self, params: SceneParams) -> float:
         return 1.28e-3 * params.box_length if self.rate is None else self.rate
@@ -243,7 +238,9 @@ class LoadResult:
     """What :func:`load` returns: the final state, the series, the events and
     the failure (``failure_time`` is loading time, None if none detected).
     ``snapshots`` lists (label, time, State): the States themselves when the
-    run had no recorder, None when they went to the run file."""
+    run had no recorder, None when they went to the run file. A resumed load
+    returns the series and events from the resume point on; ``steps`` counts
+    the loading steps since the loading start either way."""
 
     state: State
     series: dict
@@ -258,56 +255,75 @@ class LoadResult:
     snapshots: list = field(default_factory=list, repr=False)
 
 
-class _FailureDetector:
-    """Streaming version of :class:`FailureCriterion` over the recorded samples."""
+@dataclass
+class LoadCheckpoint:
+    """Everything the outcome of a loading run depends on, at one sample time.
 
-    def __init__(self, crit: FailureCriterion, dt_sample: float):
-        self.crit = crit
-        nwin = max(2, int(round(crit.baseline_window / dt_sample)))
-        ngap = max(1, int(round(crit.baseline_gap / dt_sample)))
-        self.history = deque(maxlen=nwin + ngap)
-        self.ngap = ngap
-        self.candidate = None  # (time, strain) at the crossing
-        self.failure_time = None
-        self._base = None
-        self._since_base = 0
+    ``state`` (the dynamics), ``detector`` (the failure detector's memory),
+    ``ring`` (the states kept for the pre-failure snapshots), ``stop_step``
+    (when the run will stop: the end of the tail once failure is detected)
+    and ``stopped_because`` (the reason that goes with it). Passing it as
+    ``load(ck.state, ..., resume=ck)`` continues exactly as the uninterrupted
+    run would have.
+    """
 
-    def update(self, t: float, ke: float, eps_d: float) -> bool:
-        c = self.crit
-        if self.failure_time is not None:
-            return True
-        if self.candidate is not None:
-            tc, ec = self.candidate
-            if abs(eps_d - ec) > c.strain_jump:
-                self.failure_time = tc
-                return True
-            if t - tc > c.confirm_window:
-                self.candidate = None
-        # the baseline moves slowly: refresh its median once per baseline gap
-        self._since_base += 1
-        if (self._base is None or self._since_base >= self.ngap) and len(self.history) > self.ngap + 1:
-            hist = list(self.history)[:-self.ngap]
-            self._base = max(float(np.median(hist)), c.ke_floor)
-            self._since_base = 0
-        if self.candidate is None and self._base is not None and ke > c.ke_factor * self._base:
-            self.candidate = (t, eps_d)
-        self.history.append(ke)
-        return False
+    state: State
+    t_start: float
+    reference_box: tuple
+    detector: DetectorState
+    ring: list
+    stop_step: int
+    stopped_because: str
+
+
+@dataclass(frozen=True)
+class LoadProgress:
+    """What a ``progress`` callback of :func:`load` receives after each chunk."""
+
+    time: float            # loading time
+    R: float               # (f - f0) / f0 now
+    ekin: float
+    events: int            # status changes so far in this call
+    failure_time: float | None
+    stop_time: float       # loading time at which the run will stop (t_max, or failure + tail)
+
+
+class LoadInterrupted(Interrupted):
+    """Raised by :func:`load` when its ``interrupt`` callable asked it to stop;
+    ``checkpoint`` (also handed to the recorder) resumes the run exactly."""
+
+    def __init__(self, checkpoint: LoadCheckpoint):
+        super().__init__(f"loading interrupted at loading time {checkpoint.state.time - checkpoint.t_start:.6g}")
+        self.checkpoint = checkpoint
+
+
+def loading_force(params: SceneParams, protocol: LoadingProtocol, t_loading: float) -> float:
+    """The vertical wall force f(t) of Eq. 6 with the parabolic start."""
+    return params.f0 + protocol.loading_rate(params) * _ramp(t_loading, protocol.smooth_time)
 
 
 def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingProtocol(),
-         recorder=None, progress=None, t_start: float | None = None) -> LoadResult:
+         recorder=None, progress=None, t_start: float | None = None, resume: LoadCheckpoint | None = None,
+         interrupt=None) -> LoadResult:
     """Load a prepared packing (Sec. II E) until failure plus ``tail``, or ``t_max``.
 
     ``state`` is advanced in place. ``recorder`` (a
-    :class:`~granfail.recording.RunWriter`) receives the series, the events and
-    the snapshots as they come; without one they are kept in memory only.
-    ``t_start`` is the time loading began (default: now), which a restart from
-    a snapshot passes on so the force program continues where it was.
-    ``progress`` is called with the loading time reached after each chunk.
+    :class:`~granfail.recording.RunWriter`) receives the series, the events,
+    the snapshots and, every ``snapshot_interval``, a :class:`LoadCheckpoint`;
+    without one they are kept in memory only. ``t_start`` is the time loading
+    began (default: now), which a restart from a plain snapshot passes on so
+    the force program continues where it was; ``resume`` continues from a
+    checkpoint instead (``state`` must be its state), failure detector
+    included. ``progress`` is called with a :class:`LoadProgress` after each
+    chunk. ``interrupt``, a callable, is asked after each chunk whether to
+    stop: then a checkpoint is written and :class:`LoadInterrupted` raised.
     """
     t_wall = _time.perf_counter()
     dt = params.time_step
+    if resume is not None:
+        if resume.state is not state:
+            raise ValueError("load(resume=ck) must be given ck.state as the state")
+        t_start = resume.t_start
     t0 = state.time if t_start is None else float(t_start)
     kp = loading_kernel_params(params, protocol, t0)
     stepper = Stepper(state, kp)
@@ -317,17 +333,19 @@ def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingP
     step0 = int(round(t0 / dt))
     last_step = step0 + int(round(protocol.t_max / dt))
     series = Series()
-    ref = state.box_lengths()
-    if recorder is not None and recorder.reference_box is not None:
+    if resume is not None:
+        ref = tuple(resume.reference_box)
+    elif recorder is not None and recorder.reference_box is not None:
         ref = recorder.reference_box
-    elif recorder is not None:
+    else:
+        ref = state.box_lengths()
+    if recorder is not None and recorder.reference_box is None:
         recorder.set_reference(t0, ref)
-    detector = _FailureDetector(protocol.failure, rec_every * dt)
-    ring = deque(maxlen=protocol.pre_failure_snapshots)
+    detector = FailureDetector(protocol.failure, rec_every * dt, resume.detector if resume else None)
+    ring = deque((s.copy() for s in (resume.ring if resume else ())), maxlen=protocol.pre_failure_snapshots)
     logs, snapshots = [], []
-    stop_step, why = last_step, "t_max reached"
-    steps_done = 0
-    failure_handled = False
+    stop_step, why = (resume.stop_step, resume.stopped_because) if resume else (last_step, "t_max reached")
+    n_events = 0
 
     def sample():
         obs = observables(state, params, kp, t0, ref)
@@ -344,20 +362,22 @@ def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingP
         else:
             snapshots.append((label, st.time, st.copy()))
 
-    def snapshot(label):
-        keep(label, state)
+    def checkpoint():
+        return LoadCheckpoint(state=state.copy(), t_start=t0, reference_box=tuple(ref),
+                              detector=detector.snapshot(), ring=[s.copy() for s in ring],
+                              stop_step=stop_step, stopped_because=why)
 
-    if state.step == step0:
+    if resume is None and state.step == step0:
         sample()
-        snapshot("start")
+        keep("start", state)
     while state.step < stop_step:
         # chunks end on the recording grid counted from the loading start, so a
         # run restarted from a snapshot samples at the same times
         nxt = min(stop_step, step0 + ((state.step - step0) // rec_every + 1) * rec_every)
         done, ev = stepper.advance(kp, nxt - state.step)
-        steps_done += done
         if len(ev):
             logs.append(ev)
+            n_events += len(ev)
             if recorder is not None:
                 recorder.append_events(ev)
         if state.step != nxt:
@@ -367,9 +387,9 @@ def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingP
         if k % ring_every == 0 and ring.maxlen:
             ring.append(state.copy())
         if k % snap_every == 0:
-            snapshot("periodic")
-        if detector.update(obs["time"], obs["ekin"], obs["eps_d"]) and not failure_handled:
-            failure_handled = True
+            keep("periodic", state)
+        already = detector.failure_time is not None
+        if detector.update(obs["time"], obs["ekin"], obs["eps_d"]) and not already:
             tf = detector.failure_time
             if protocol.stop_at_failure:
                 # the tail counts from the failure time, not from its confirmation
@@ -380,18 +400,25 @@ def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingP
             for s in ring:  # the states just before failure, for the stiffness analysis
                 if s.time - t0 <= tf + 1e-12:
                     keep("pre_failure", s)
+        # a checkpoint after the sample is fully processed, so that resuming
+        # from it repeats nothing and misses nothing
+        if recorder is not None and k % snap_every == 0 and state.step < stop_step:
+            recorder.checkpoint(checkpoint())
         if progress is not None:
-            progress(state.time - t0)
-    snapshot("final")
+            progress(LoadProgress(time=obs["time"], R=obs["R"], ekin=obs["ekin"], events=n_events,
+                                  failure_time=detector.failure_time, stop_time=(stop_step - step0) * dt))
+        if interrupt is not None and state.step < stop_step and interrupt():
+            ck = checkpoint()
+            if recorder is not None:
+                recorder.checkpoint(ck)
+            raise LoadInterrupted(ck)
+    keep("final", state)
     tf = detector.failure_time
-    R = None
-    if tf is not None:
-        f = params.f0 + protocol.loading_rate(params) * _ramp(tf, protocol.smooth_time)
-        R = (f - params.f0) / params.f0
+    R = None if tf is None else (loading_force(params, protocol, tf) - params.f0) / params.f0
     events = EventLog.concatenate(logs)
     result = LoadResult(state=state, series=series.as_arrays(), events=events,
                         failure_detected=tf is not None, failure_time=tf, failure_R=R, t_start=t0,
-                        steps=steps_done, wall_time=_time.perf_counter() - t_wall, stopped_because=why,
+                        steps=state.step - step0, wall_time=_time.perf_counter() - t_wall, stopped_because=why,
                         snapshots=snapshots)
     if recorder is not None:
         recorder.write_failure(result)

@@ -1,100 +1,79 @@
-"""Recording: time series, the event log and state snapshots in one HDF5 run file.
+"""Recording: time series, the event log, snapshots and checkpoints of a loading run.
 
-Run-file layout (``format = "granfail-run"``, ``format_version = 1``)::
+A run is written so that no fault loses or corrupts what was already
+recorded. For a run file ``DIR/run.h5``:
 
-    /                      attrs: format, format_version, granfail_version, created,
-                                  n, seed, scene (JSON of SceneParams), preparation (JSON
-                                  report), loading (JSON of LoadingProtocol), t_start,
-                                  reference_box (L_x, L_y at the loading start), complete
-    /series/<name>         1-D datasets, one entry per recorded sample (see SERIES)
-    /events/<field>        step, time, i, j, old, new: one entry per contact status change
-                           (j = -(w+1) for wall w; codes in granfail.contacts)
-    /snapshots/<NNNNNN>    one group per snapshot: every State array as a dataset,
-                           attrs time, step, label ("start", "periodic", "pre_failure",
-                           "final"), t_start
+* ``DIR/run.h5.lock`` is held (``flock``) by the one process writing the run;
+  a second writer is refused with the holder's pid, host and command. The
+  kernel drops the lock when the holder dies, even by SIGKILL.
+* While the run is under way it lives in ``DIR/run.h5.segments/``:
+  ``meta.json`` (scene, protocols, preparation report) and one HDF5 file per
+  segment, ``seg-NNNNNN.h5``, written every ``snapshot_interval`` and when the
+  run is interrupted. Each segment holds the series samples, the events and
+  the snapshots recorded since the previous one and ends with a checkpoint
+  (:class:`~granfail.protocols.LoadCheckpoint`: state, failure detector,
+  stop time). A segment is written under a temporary name, synced and then
+  renamed, so it is either whole or absent; ``ring-NNNNNN.h5`` beside it holds
+  the states kept for the pre-failure snapshots at that checkpoint.
+* When the run completes, the segments are assembled into ``DIR/run.h5``
+  (again through a temporary name and a rename) and removed.
+
+Every snapshot and checkpoint state carries a SHA-256 of its arrays, time
+and step, and every block of series and events one of its values; they are
+verified whenever the data are read (:class:`granfail.runfile.RunFile`).
+Before each write the free disk space is checked against the size of what
+is about to be written, so a full disk gives an error naming the folder and
+leaves the last complete segment readable.
+
+Run-file layout (``format = "granfail-run"``, ``format_version = 2``)::
+
+    /                      attrs: format, format_version, granfail_version, created, n, seed,
+                                  scene (JSON of SceneParams), preparation (JSON report),
+                                  loading (JSON of LoadingProtocol), t_start, reference_box
+                                  (L_x, L_y at the loading start), complete, resumed (count)
+    /series/<name>         one entry per recorded sample (granfail.observables.SERIES); attr sha256
+    /events/<field>        step, time, i, j, old, new: one row per contact status change
+                           (j = -(w+1) for wall w; codes in granfail.contacts); attr sha256
+    /snapshots/<NNNNNN>    every State array as a dataset; attrs time, step (simulation time
+                           and step), label (start, periodic, pre_failure, final), t_start, sha256
     /failure               attrs: detected, time (loading time or NaN), R, stopped_because
-
-The file is written as ``<name>.part`` and renamed when the run completes, so a
-file under the final name is always whole. Snapshots restart a run bit for bit
-(:func:`granfail.protocols.load` with the snapshot's ``t_start``).
 """
 from __future__ import annotations
 
 import datetime
+import errno
+import fcntl
+import hashlib
+import io
 import json
 import os
+import shutil
+import socket
+import sys
 
 import numpy as np
 
-from .contacts import OPEN, EventLog, find_rattlers, is_sliding
-from .kernel import wall_applied_force
-from .params import SceneParams, from_mapping
-from .scene import BOTTOM, LEFT, RIGHT, TOP, State
+from .contacts import EventLog
+from .failure import DetectorState
+from .jsonio import write_json_atomic
+from .observables import SERIES
+from .params import SceneParams
+from .protocols import LoadCheckpoint
+from .scene import State
 
-__all__ = ["SERIES", "Series", "observables", "RunWriter", "RunFile", "RunFileError"]
+__all__ = ["RunWriter", "RunFileError", "RunLockedError", "RunLock", "save_state", "load_state",
+           "FORMAT", "FORMAT_VERSION", "segments_dir", "state_digest", "block_digest"]
 
-SERIES = {
-    "time": "loading time t - t_start",
-    "ekin": "kinetic energy of the grains, translation + rotation (Eq. 25)",
-    "ekin_walls": "kinetic energy of the walls",
-    "wall_left": "position of the left wall", "wall_right": "position of the right wall",
-    "wall_bottom": "position of the bottom wall", "wall_top": "position of the top wall",
-    "force_x": "applied inward force on each vertical (left/right) wall",
-    "force_y": "applied inward force on each horizontal (bottom/top) wall (Eq. 6)",
-    "strain_x": "(L_x - L_x0) / L_x0", "strain_y": "(L_y - L_y0) / L_y0",
-    "eps_d": "deviatoric strain, Eq. 33, relative to the loading start",
-    "sigma_d": "deviatoric stress force_y / L_x - force_x / L_y",
-    "R": "dimensionless deviatoric stress (force_y - f0) / f0",
-    "n_contacts": "closed grain-grain contacts", "n_wall_contacts": "closed grain-wall contacts",
-    "n_sliding": "sliding grain-grain contacts", "n_rattlers": "grains outside the force network",
-}
+FORMAT = "granfail-run"
+FORMAT_VERSION = 2
 
 
 class RunFileError(RuntimeError):
-    """A run file is missing, unreadable or not a granfail run."""
+    """A run file is missing, unreadable, corrupted, or cannot be written."""
 
 
-class Series:
-    """Samples collected in memory, turned into arrays at the end."""
-
-    def __init__(self):
-        self._rows = []
-
-    def append(self, obs: dict) -> None:
-        self._rows.append(obs)
-
-    def __len__(self):
-        return len(self._rows)
-
-    def as_arrays(self) -> dict:
-        if not self._rows:
-            return {k: np.zeros(0) for k in SERIES}
-        return {k: np.array([r[k] for r in self._rows]) for k in SERIES}
-
-
-def observables(state: State, params: SceneParams, kp, t_start: float, ref_box) -> dict:
-    """One sample of every series in :data:`SERIES` for the current state."""
-    lx, ly = state.box_lengths()
-    lx0, ly0 = ref_box
-    fx = wall_applied_force(kp, LEFT, state.time)
-    fy = wall_applied_force(kp, TOP, state.time)
-    closed = state.contact_status != OPEN
-    wclosed = state.wall_contact_status != OPEN
-    ratt = find_rattlers(state.n, state.contact_i[closed], state.contact_j[closed],
-                         state.wall_contact_grain[wclosed])
-    sx, sy = (lx - lx0) / lx0, (ly - ly0) / ly0
-    return {
-        "time": state.time - t_start,
-        "ekin": state.kinetic_energy(),
-        "ekin_walls": state.wall_kinetic_energy(),
-        "wall_left": float(state.wall_pos[LEFT]), "wall_right": float(state.wall_pos[RIGHT]),
-        "wall_bottom": float(state.wall_pos[BOTTOM]), "wall_top": float(state.wall_pos[TOP]),
-        "force_x": fx, "force_y": fy, "strain_x": sx, "strain_y": sy, "eps_d": sy - sx,
-        "sigma_d": fy / lx - fx / ly, "R": (fy - params.f0) / params.f0,
-        "n_contacts": int(np.count_nonzero(closed)), "n_wall_contacts": int(np.count_nonzero(wclosed)),
-        "n_sliding": int(np.count_nonzero(is_sliding(state.contact_status[closed]))),
-        "n_rattlers": int(np.count_nonzero(ratt)),
-    }
+class RunLockedError(RunFileError):
+    """Another process is writing the run."""
 
 
 def _h5py():
@@ -107,104 +86,339 @@ def _version() -> str:
     return __version__
 
 
+def segments_dir(run_path: str) -> str:
+    return os.fspath(run_path) + ".segments"
+
+
+# --------------------------------------------------------------------------- checksums
+
+def state_digest(arrays: dict, time: float, step: int) -> str:
+    """SHA-256 of a state's arrays (dtype, shape and bytes, in State.ARRAYS
+    order), its time and its step."""
+    h = hashlib.sha256()
+    for k in State.ARRAYS:
+        a = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}:{a.dtype.str}:{a.shape};".encode())
+        h.update(a.tobytes())
+    h.update(np.float64(time).tobytes())
+    h.update(np.int64(step).tobytes())
+    return h.hexdigest()
+
+
+def block_digest(columns: dict) -> str:
+    """SHA-256 of named 1-D arrays (a block of series or events)."""
+    h = hashlib.sha256()
+    for k in sorted(columns):
+        a = np.ascontiguousarray(columns[k])
+        h.update(f"{k}:{a.dtype.str}:{a.shape};".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def write_state(group, state: State, **attrs) -> None:
+    for k in State.ARRAYS:
+        group.create_dataset(k, data=getattr(state, k))
+    group.attrs["time"] = state.time
+    group.attrs["step"] = state.step
+    for k, v in attrs.items():
+        group.attrs[k] = v
+    group.attrs["sha256"] = state_digest({k: getattr(state, k) for k in State.ARRAYS}, state.time, state.step)
+
+
+def read_state(group, where: str) -> State:
+    """A State from an HDF5 group, its checksum verified."""
+    try:
+        arrays = {k: group[k][()] for k in State.ARRAYS}
+        time, step = float(group.attrs["time"]), int(group.attrs["step"])
+        stored = group.attrs.get("sha256")
+    except (OSError, KeyError) as e:
+        raise RunFileError(f"{where}: unreadable ({e})") from None
+    if stored is None or state_digest(arrays, time, step) != stored:
+        raise RunFileError(f"{where}: checksum mismatch, the stored state is corrupted")
+    return State(**arrays, time=time, step=step)
+
+
+# --------------------------------------------------------------------------- safe files
+
+def _fsync_dir(path: str) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def check_free_space(folder: str, nbytes: int, what: str) -> None:
+    """Refuse to start a write that the disk cannot hold (HDF5 fails badly
+    when it runs out of space in the middle of a write)."""
+    free = shutil.disk_usage(folder).free
+    need = 2 * int(nbytes) + (1 << 20)
+    if free < need:
+        raise RunFileError(f"{folder}: disk full: writing {what} needs about {need / 2**20:.1f} MiB, "
+                           f"{free / 2**20:.1f} MiB free; the run so far is kept")
+
+
+def write_h5_atomic(path: str, fill, nbytes: int, what: str) -> None:
+    """Write an HDF5 file through ``fill(h5file)``: the file at ``path`` is whole or absent.
+
+    The HDF5 image is built in memory and written with plain file I/O under a
+    temporary name, synced, and renamed into place. HDF5 itself never writes
+    to the disk, so a full disk is an ordinary ``OSError`` here (HDF5 can
+    crash the process when its own writes fail).
+    """
+    folder = os.path.dirname(os.path.abspath(path))
+    check_free_space(folder, nbytes, what)
+    buf = io.BytesIO()
+    with _h5py().File(buf, "w") as f:
+        fill(f)
+    image = buf.getbuffer()
+    tmp = f"{path}.tmp{os.getpid()}"
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(image)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise RunFileError(f"{path}: could not write {what} ({e.strerror}); the run so far is kept") from None
+    finally:
+        del image
+    _fsync_dir(folder)
+
+
+# --------------------------------------------------------------------------- one writer per run
+
+class RunLock:
+    """An exclusive ``flock`` on ``<run>.lock``, with the holder described inside."""
+
+    def __init__(self, run_path: str):
+        self.run_path = os.fspath(run_path)
+        self.path = self.run_path + ".lock"
+        self._fd = None
+
+    def acquire(self) -> "RunLock":
+        while True:
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as e:
+                raise RunFileError(f"{self.path}: cannot create the lock file ({e.strerror})") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as e:
+                holder = os.pread(fd, 4096, 0).decode(errors="replace").strip() or "unknown process"
+                os.close(fd)
+                if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    raise RunLockedError(f"{self.run_path}: another granfail process is writing this run "
+                                         f"({holder}); wait for it or choose another --out") from None
+                raise RunFileError(f"{self.path}: cannot lock ({e.strerror})") from None
+            # the previous holder may have removed the file between our open and flock
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        info = (f"pid {os.getpid()} on {socket.gethostname()}, since "
+                f"{datetime.datetime.now().isoformat(timespec='seconds')}: {' '.join(sys.argv)[:300]}")
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, info.encode(), 0)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            os.unlink(self.path)
+        except OSError:
+            pass
+        fcntl.flock(self._fd, fcntl.LOCK_UN)
+        os.close(self._fd)
+        self._fd = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+        return False
+
+
+# --------------------------------------------------------------------------- the writer
+
+def _series_block(rows: list) -> dict:
+    return {k: np.array([r[k] for r in rows]) for k in SERIES} if rows else {}
+
+
 class RunWriter:
-    """Writes one run file incrementally (see the module docstring for the layout)."""
+    """Writes one run (``path`` = the final run file) in checkpointed segments.
 
-    def __init__(self, path: str, params: SceneParams, flush_every: int = 2000):
-        h5py = _h5py()
+    Create it, give it the run's attributes (:meth:`set_attrs`), hand it to
+    :func:`granfail.protocols.load` as the recorder, and :meth:`close` it
+    (``complete=True`` assembles the run file). ``overwrite`` removes an
+    earlier run at ``path``; without it an existing run (finished or not) is
+    refused. ``resume`` continues a run whose segments are on disk: new
+    segments are appended after the last complete one.
+    """
+
+    def __init__(self, path: str, params: SceneParams, overwrite: bool = False, resume: bool = False):
         self.path = os.fspath(path)
-        self.part = self.path + ".part"
         self.params = params
-        self._f = h5py.File(self.part, "w")
-        a = self._f.attrs
-        a["format"] = "granfail-run"
-        a["format_version"] = 1
-        a["granfail_version"] = _version()
-        a["created"] = datetime.datetime.now(datetime.timezone.utc).isoformat()
-        a["n"] = params.n
-        a["seed"] = params.seed
-        a["scene"] = json.dumps(params.to_dict())
-        a["complete"] = False
-        self._f.create_group("series")
-        self._f.create_group("snapshots")
-        ev = self._f.create_group("events")
-        for name, dt in zip(EventLog.FIELDS, EventLog.DTYPES):
-            ev.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dt, chunks=(4096,))
-        self._rows = []
-        self._flush_every = flush_every
-        self._nsnap = 0
-        self.reference_box = None
+        self.seg_dir = segments_dir(self.path)
+        folder = os.path.dirname(os.path.abspath(self.path))
+        if not os.path.isdir(folder):
+            raise RunFileError(f"{folder}: no such folder")
+        self._lock = RunLock(self.path).acquire()
+        try:
+            self._open(overwrite, resume)
+        except BaseException:
+            self._lock.release()
+            raise
 
+    def _open(self, overwrite: bool, resume: bool) -> None:
+        exists = os.path.exists(self.path)
+        partial = os.path.isdir(self.seg_dir)
+        if resume:
+            if not partial:
+                raise RunFileError(f"{self.path}: no unfinished run to resume")
+            with open(os.path.join(self.seg_dir, "meta.json")) as fh:
+                self.meta = json.load(fh)
+            self._next = len(_segment_files(self.seg_dir))
+            self.reference_box = tuple(self.meta["reference_box"])
+            self.meta["resumed"] = int(self.meta.get("resumed", 0)) + 1
+        else:
+            if (exists or partial) and not overwrite:
+                what = "a finished run" if exists else "an unfinished run (granfail resume continues it)"
+                raise RunFileError(f"{self.path}: {what} is there already; use --overwrite to replace it")
+            if exists:
+                os.unlink(self.path)
+            if partial:
+                shutil.rmtree(self.seg_dir)
+            os.makedirs(self.seg_dir)
+            p = self.params
+            self.meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "granfail_version": _version(),
+                         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),
+                         "n": p.n, "seed": p.seed, "scene": p.to_dict(), "resumed": 0}
+            self._next = 0
+            self.reference_box = None
+        self._write_meta()
+        self._rows, self._events, self._snaps = [], [], []
+        self._n_snap = sum(_segment_counts(self.seg_dir)) if resume else 0
+        self._failure = None
+        self._closed = False
+
+    def _write_meta(self) -> None:
+        write_json_atomic(os.path.join(self.seg_dir, "meta.json"), self.meta)
+
+    # ---- what load() calls
     def set_attrs(self, **attrs) -> None:
-        for k, v in attrs.items():
-            self._f.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+        """Run attributes (JSON-able values): preparation, loading, ..."""
+        self.meta.update(attrs)
+        self._write_meta()
 
     def set_reference(self, t_start: float, box) -> None:
-        self.reference_box = tuple(box)
-        self._f.attrs["t_start"] = t_start
-        self._f.attrs["reference_box"] = np.asarray(box, float)
+        self.reference_box = tuple(float(b) for b in box)
+        self.meta["t_start"] = float(t_start)
+        self.meta["reference_box"] = list(self.reference_box)
+        self._write_meta()
 
     def append_series(self, obs: dict) -> None:
         self._rows.append(obs)
-        if len(self._rows) >= self._flush_every:
-            self.flush()
 
     def append_events(self, ev: EventLog) -> None:
-        g = self._f["events"]
-        n0 = g["step"].shape[0]
-        for name in EventLog.FIELDS:
-            d = g[name]
-            d.resize((n0 + len(ev),))
-            d[n0:] = getattr(ev, name)
+        self._events.append(ev)
 
     def write_snapshot(self, state: State, label: str, t_start: float) -> str:
-        name = f"{self._nsnap:06d}"
-        g = self._f["snapshots"].create_group(name)
-        for k in State.ARRAYS:
-            g.create_dataset(k, data=getattr(state, k))
-        g.attrs["time"] = state.time
-        g.attrs["step"] = state.step
-        g.attrs["label"] = label
-        g.attrs["t_start"] = t_start
-        self._nsnap += 1
-        self.flush()
+        name = f"{self._n_snap:06d}"
+        self._snaps.append((name, state.copy(), label, float(t_start)))
+        self._n_snap += 1
         return name
 
     def write_failure(self, result) -> None:
-        g = self._f.require_group("failure")
-        g.attrs["detected"] = bool(result.failure_detected)
-        g.attrs["time"] = np.nan if result.failure_time is None else result.failure_time
-        g.attrs["R"] = np.nan if result.failure_R is None else result.failure_R
-        g.attrs["stopped_because"] = result.stopped_because
+        self._failure = {"detected": bool(result.failure_detected),
+                         "time": np.nan if result.failure_time is None else float(result.failure_time),
+                         "R": np.nan if result.failure_R is None else float(result.failure_R),
+                         "stopped_because": result.stopped_because}
 
-    def flush(self) -> None:
-        if self._rows:
-            g = self._f["series"]
-            for k in SERIES:
-                col = np.array([r[k] for r in self._rows])
-                if k not in g:
-                    g.create_dataset(k, data=col, maxshape=(None,), chunks=(4096,))
-                else:
-                    d = g[k]
-                    n0 = d.shape[0]
-                    d.resize((n0 + col.shape[0],))
-                    d[n0:] = col
-            self._rows = []
-        self._f.flush()
+    def checkpoint(self, ck: LoadCheckpoint) -> None:
+        """End the current segment with a checkpoint that resumes the run."""
+        k = self._next
+        if ck.ring:
+            ring_path = os.path.join(self.seg_dir, f"ring-{k:06d}.h5")
+
+            def fill_ring(f):
+                for r, st in enumerate(ck.ring):
+                    write_state(f.create_group(f"{r:03d}"), st)
+            write_h5_atomic(ring_path, fill_ring, sum(_state_nbytes(s) for s in ck.ring), "the pre-failure states")
+        self._write_segment(ck, final=False)
+        for old in _ring_files(self.seg_dir):
+            if old != f"ring-{k:06d}.h5":
+                os.unlink(os.path.join(self.seg_dir, old))
+
+    def _write_segment(self, ck: LoadCheckpoint | None, final: bool) -> None:
+        k = self._next
+        series = _series_block(self._rows)
+        events = EventLog.concatenate(self._events)
+        ev_cols = {f: getattr(events, f) for f in EventLog.FIELDS}
+        snaps = list(self._snaps)
+        nbytes = sum(a.nbytes for a in series.values()) + sum(a.nbytes for a in ev_cols.values())
+        nbytes += sum(_state_nbytes(s) for _, s, _, _ in snaps) + (_state_nbytes(ck.state) if ck else 0)
+
+        def fill(f):
+            f.attrs["format"] = "granfail-segment"
+            f.attrs["index"] = k
+            f.attrs["final"] = bool(final)
+            g = f.create_group("series")
+            for name, col in series.items():
+                g.create_dataset(name, data=col)
+            g.attrs["sha256"] = block_digest(series)
+            g = f.create_group("events")
+            for name, col in ev_cols.items():
+                g.create_dataset(name, data=col)
+            g.attrs["sha256"] = block_digest(ev_cols)
+            g = f.create_group("snapshots")
+            for name, st, label, t_start in snaps:
+                write_state(g.create_group(name), st, label=label, t_start=t_start)
+            if ck is not None:
+                c = f.create_group("checkpoint")
+                write_state(c, ck.state, t_start=ck.t_start, reference_box=np.asarray(ck.reference_box),
+                            stop_step=int(ck.stop_step), stopped_because=ck.stopped_because,
+                            ring=len(ck.ring))
+                d = c.create_dataset("detector_history", data=ck.detector.history)
+                for key, v in ck.detector.to_attrs().items():
+                    d.attrs[key] = v
+            if self._failure is not None:
+                fg = f.create_group("failure")
+                for key, v in self._failure.items():
+                    fg.attrs[key] = v
+
+        write_h5_atomic(os.path.join(self.seg_dir, f"seg-{k:06d}.h5"), fill, nbytes, f"segment {k}")
+        self._next += 1
+        self._rows, self._events, self._snaps = [], [], []
 
     def close(self, complete: bool = True) -> str:
-        """Flush and close; a complete run is renamed to its final name.
-        Returns the path of the file left on disk."""
-        if self._f is None:
-            return self.path if complete else self.part
-        self.flush()
-        self._f.attrs["complete"] = bool(complete)
-        self._f.close()
-        self._f = None
-        if complete:
-            os.replace(self.part, self.path)
-            return self.path
-        return self.part
+        """Finish: a complete run is written as the final segment and assembled
+        into the run file. An incomplete one keeps its segments (resume
+        continues from the last checkpoint). Returns what is on disk."""
+        if self._closed:
+            return self.path if complete else self.seg_dir
+        self._closed = True
+        try:
+            if complete:
+                self._write_segment(None, final=True)
+                assemble(self.path)
+                return self.path
+            return self.seg_dir
+        finally:
+            self._lock.release()
 
     def __enter__(self):
         return self
@@ -214,111 +428,81 @@ class RunWriter:
         return False
 
 
-class RunFile:
-    """Read access to a run file written by :class:`RunWriter`."""
+def _state_nbytes(s: State) -> int:
+    return sum(getattr(s, k).nbytes for k in State.ARRAYS)
 
-    def __init__(self, path: str):
-        h5py = _h5py()
-        self.path = os.fspath(path)
-        if not os.path.exists(self.path):
-            raise RunFileError(f"{self.path}: no such run file")
-        try:
-            self._f = h5py.File(self.path, "r")
-        except OSError as e:
-            raise RunFileError(f"{self.path}: not an HDF5 file ({e})") from None
-        if self._f.attrs.get("format") != "granfail-run":
-            self._f.close()
-            raise RunFileError(f"{self.path}: not a granfail run file")
 
-    def close(self):
-        self._f.close()
+def _segment_files(seg_dir: str) -> list:
+    """The complete segments, in order (a gap ends the sequence)."""
+    names = sorted(n for n in os.listdir(seg_dir) if n.startswith("seg-") and n.endswith(".h5"))
+    out = []
+    for k, n in enumerate(names):
+        if n != f"seg-{k:06d}.h5":
+            break
+        out.append(n)
+    return out
 
-    def __enter__(self):
-        return self
 
-    def __exit__(self, *a):
-        self.close()
+def _ring_files(seg_dir: str) -> list:
+    return sorted(n for n in os.listdir(seg_dir) if n.startswith("ring-") and n.endswith(".h5"))
 
-    @property
-    def params(self) -> SceneParams:
-        d = json.loads(self._f.attrs["scene"])
-        return from_mapping(d)
 
-    @property
-    def attrs(self) -> dict:
-        return dict(self._f.attrs)
+def _segment_counts(seg_dir: str) -> list:
+    h5py = _h5py()
+    out = []
+    for n in _segment_files(seg_dir):
+        with h5py.File(os.path.join(seg_dir, n), "r") as f:
+            out.append(len(f["snapshots"]))
+    return out
 
-    @property
-    def t_start(self) -> float:
-        return float(self._f.attrs["t_start"])
 
-    @property
-    def failure_time(self) -> float | None:
-        g = self._f.get("failure")
-        if g is None or not g.attrs.get("detected", False):
-            return None
-        return float(g.attrs["time"])
+def assemble(run_path: str) -> None:
+    """Join the segments of a finished run into the run file and remove them."""
+    from .runfile import RunFile
+    seg_dir = segments_dir(run_path)
+    with RunFile(run_path, prefer_segments=True) as rf:
+        if not rf.complete:
+            raise RunFileError(f"{run_path}: the run is not finished, nothing to assemble")
+        series, events, info = rf.series, rf.events, rf.snapshot_info()
+        ev_cols = {f: getattr(events, f) for f in EventLog.FIELDS}
+        states = [(name, rf.snapshot(name), label) for name, _, _, label in info]
+        meta, failure = rf.meta, rf.failure_attrs
+    nbytes = sum(a.nbytes for a in series.values()) + sum(_state_nbytes(s) for _, s, _ in states)
 
-    @property
-    def series(self) -> dict:
-        return {k: self._f["series"][k][()] for k in self._f["series"]}
+    def fill(f):
+        a = f.attrs
+        for key, v in meta.items():
+            a[key] = json.dumps(v) if isinstance(v, (dict, list)) and key != "reference_box" else v
+        a["reference_box"] = np.asarray(meta.get("reference_box", (np.nan, np.nan)), float)
+        a["complete"] = True
+        g = f.create_group("series")
+        for name, col in series.items():
+            g.create_dataset(name, data=col)
+        g.attrs["sha256"] = block_digest(series)
+        g = f.create_group("events")
+        for name, col in ev_cols.items():
+            g.create_dataset(name, data=col)
+        g.attrs["sha256"] = block_digest(ev_cols)
+        g = f.create_group("snapshots")
+        for name, st, label in states:
+            write_state(g.create_group(name), st, label=label, t_start=float(meta["t_start"]))
+        fg = f.create_group("failure")
+        for key, v in failure.items():
+            fg.attrs[key] = v
 
-    @property
-    def events(self) -> EventLog:
-        g = self._f["events"]
-        return EventLog(*(g[k][()] for k in EventLog.FIELDS))
-
-    def snapshot_names(self) -> list:
-        return sorted(self._f["snapshots"])
-
-    def snapshot_info(self) -> list:
-        """(name, time, step, label) of every snapshot, in time order."""
-        out = []
-        for name in self.snapshot_names():
-            a = self._f["snapshots"][name].attrs
-            out.append((name, float(a["time"]), int(a["step"]), str(a["label"])))
-        return sorted(out, key=lambda r: (r[2], r[0]))
-
-    def snapshot_times(self) -> np.ndarray:
-        """Loading times of the snapshots."""
-        return np.array([t for _, t, _, _ in self.snapshot_info()]) - self.t_start
-
-    def snapshot(self, name_or_index) -> State:
-        info = self.snapshot_info()
-        if isinstance(name_or_index, (int, np.integer)):
-            name = info[name_or_index][0]
-        else:
-            name = name_or_index
-        g = self._f["snapshots"][name]
-        arrays = {k: g[k][()] for k in State.ARRAYS}
-        return State(**arrays, time=float(g.attrs["time"]), step=int(g.attrs["step"]))
-
-    def snapshot_at(self, t_loading: float) -> State:
-        """The last snapshot at or before loading time ``t_loading``."""
-        info = self.snapshot_info()
-        best = None
-        for name, t, _, _ in info:
-            if t - self.t_start <= t_loading + 1e-12:
-                best = name
-        if best is None:
-            raise RunFileError(f"{self.path}: no snapshot at or before loading time {t_loading}")
-        return self.snapshot(best)
+    write_h5_atomic(run_path, fill, nbytes, "the run file")
+    shutil.rmtree(seg_dir)
 
 
 def save_state(path: str, state: State, **attrs) -> None:
-    """Write one State to a small HDF5 file (atomically), e.g. a cached packing;
-    ``attrs`` (numbers, strings) are stored beside it."""
-    h5py = _h5py()
-    tmp = os.fspath(path) + ".part"
-    with h5py.File(tmp, "w") as f:
+    """Write one State to a small HDF5 file (atomically, with its checksum),
+    e.g. a cached packing; ``attrs`` (numbers, strings) are stored beside it."""
+    def fill(f):
         for k, v in attrs.items():
             f.attrs[k] = v
         f.attrs["format"] = "granfail-state"
-        f.attrs["time"] = state.time
-        f.attrs["step"] = state.step
-        for k in State.ARRAYS:
-            f.create_dataset(k, data=getattr(state, k))
-    os.replace(tmp, path)
+        write_state(f, state)
+    write_h5_atomic(os.fspath(path), fill, _state_nbytes(state), "the state")
 
 
 def load_state(path: str, with_attrs: bool = False):
@@ -326,9 +510,35 @@ def load_state(path: str, with_attrs: bool = False):
     h5py = _h5py()
     if not os.path.exists(path):
         raise RunFileError(f"{path}: no such state file")
-    with h5py.File(path, "r") as f:
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise RunFileError(f"{path}: not a readable HDF5 file ({e})") from None
+    with f:
         if f.attrs.get("format") != "granfail-state":
             raise RunFileError(f"{path}: not a granfail state file")
-        state = State(**{k: f[k][()] for k in State.ARRAYS}, time=float(f.attrs["time"]),
-                      step=int(f.attrs["step"]))
+        state = read_state(f, path)
         return (state, dict(f.attrs)) if with_attrs else state
+
+
+def read_checkpoint(seg_path: str, ring_path: str | None) -> LoadCheckpoint:
+    """The checkpoint that ends a segment file (and its pre-failure ring)."""
+    h5py = _h5py()
+    with h5py.File(seg_path, "r") as f:
+        if "checkpoint" not in f:
+            raise RunFileError(f"{seg_path}: the segment has no checkpoint")
+        c = f["checkpoint"]
+        state = read_state(c, f"{seg_path}:checkpoint")
+        d = c["detector_history"]
+        det = DetectorState.from_attrs(d[()], d.attrs)
+        n_ring = int(c.attrs["ring"])
+        ck = LoadCheckpoint(state=state, t_start=float(c.attrs["t_start"]),
+                            reference_box=tuple(float(x) for x in c.attrs["reference_box"]), detector=det,
+                            ring=[], stop_step=int(c.attrs["stop_step"]),
+                            stopped_because=str(c.attrs["stopped_because"]))
+    if n_ring:
+        if ring_path is None or not os.path.exists(ring_path):
+            raise RunFileError(f"{seg_path}: the pre-failure states of this checkpoint are missing")
+        with h5py.File(ring_path, "r") as f:
+            ck.ring = [read_state(f[f"{r:03d}"], f"{ring_path}:{r}") for r in range(n_ring)]
+    return ck

@@ -1,0 +1,68 @@
+"""JSON output shared by every command: atomic files and ``--json PATH|-``."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+__all__ = ["JSONTargetError", "json_default", "write_json_atomic", "emit_json", "check_json_target"]
+
+
+class JSONTargetError(ValueError):
+    """A ``--json`` target that cannot be written."""
+
+
+def json_default(o):
+    """numpy scalars and arrays, and objects with ``to_dict``, as JSON values."""
+    import numpy as np
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if hasattr(o, "to_dict"):
+        return o.to_dict()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def write_json_atomic(path: str, obj) -> None:
+    """Write JSON under a temporary name, sync, rename: whole or absent."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    try:
+        with open(tmp, "w") as fh:
+            json.dump(obj, fh, indent=2, default=json_default)
+            fh.write("\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise JSONTargetError(f"{path}: could not write ({e.strerror})") from None
+
+
+def check_json_target(target: str | None) -> None:
+    """Refuse, before any work, a ``--json`` path that cannot be written."""
+    if target in (None, "-"):
+        return
+    d = os.path.dirname(os.path.abspath(target))
+    if not os.path.isdir(d):
+        raise JSONTargetError(f"--json {target}: the folder {d} does not exist")
+    if os.path.isdir(target):
+        raise JSONTargetError(f"--json {target}: is a folder")
+
+
+def emit_json(target: str | None, obj) -> None:
+    """Write ``obj`` where ``--json`` asked: a file (atomically) or stdout (``-``)."""
+    if target is None:
+        return
+    if target == "-":
+        sys.stdout.write(json.dumps(obj, indent=2, default=json_default) + "\n")
+        sys.stdout.flush()
+        return
+    write_json_atomic(target, obj)

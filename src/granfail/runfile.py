@@ -1,0 +1,271 @@
+"""Reading runs back: :class:`RunFile` over a finished run file or the
+segments of an unfinished one (layout in :mod:`granfail.recording`), and
+the run summary (``summary.json``).
+
+``RunFile(p)`` accepts the run file ``DIR/run.h5``, the run folder ``DIR``,
+or the path of a run file that is still being written (then its segments,
+up to the last complete one, are read). Every checksum is verified on read:
+a corrupted snapshot, series or event block raises :class:`RunFileError`.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+
+from .contacts import EventLog
+from .observables import SERIES
+from .params import from_mapping, SceneParams
+from .protocols import LoadCheckpoint
+from .recording import (FORMAT, RunFileError, _h5py, _ring_files, _segment_files, block_digest, read_checkpoint,
+                        read_state, segments_dir)
+from .scene import State
+
+__all__ = ["RunFile", "RunFileError", "resolve_run_path", "run_summary", "SUMMARY_FIELDS"]
+
+RUN_FILE_NAME = "run.h5"
+
+
+def resolve_run_path(path: str) -> str:
+    """The run-file path for a folder or a run file (finished or not)."""
+    path = os.fspath(path)
+    if os.path.isdir(path) and not path.endswith(".segments"):
+        return os.path.join(path, RUN_FILE_NAME)
+    if path.endswith(".segments"):
+        return path[: -len(".segments")]
+    return path
+
+
+def _open_h5(path):
+    try:
+        return _h5py().File(path, "r")
+    except OSError as e:
+        raise RunFileError(f"{path}: not a readable HDF5 file ({e})") from None
+
+
+def _verified_block(group, fields, where):
+    try:
+        cols = {k: group[k][()] for k in fields if k in group}
+        stored = group.attrs.get("sha256")
+    except (OSError, KeyError) as e:
+        raise RunFileError(f"{where}: unreadable ({e})") from None
+    if stored is None or block_digest(cols) != stored:
+        raise RunFileError(f"{where}: checksum mismatch, the stored data are corrupted")
+    return cols
+
+
+class RunFile:
+    """Read access to a run (see the module docstring for what ``path`` may be)."""
+
+    def __init__(self, path: str, prefer_segments: bool = False):
+        self.path = resolve_run_path(path)
+        seg_dir = segments_dir(self.path)
+        if os.path.isdir(seg_dir) and (prefer_segments or not os.path.exists(self.path)):
+            self._open_segments(seg_dir)
+        elif os.path.exists(self.path):
+            self._open_file()
+        else:
+            raise RunFileError(f"{path}: no run there (no {RUN_FILE_NAME} and no unfinished run)")
+
+    # ---- the two sources
+    def _open_file(self):
+        self._segments = None
+        f = _open_h5(self.path)
+        if f.attrs.get("format") != FORMAT:
+            f.close()
+            raise RunFileError(f"{self.path}: not a granfail run file")
+        self._f = f
+        meta = {}
+        for k, v in f.attrs.items():
+            if isinstance(v, str) and k in ("scene", "preparation", "loading"):
+                v = json.loads(v)
+            elif isinstance(v, np.ndarray):
+                v = v.tolist()
+            elif isinstance(v, np.generic):
+                v = v.item()
+            meta[k] = v
+        self.meta = meta
+        self.complete = bool(meta.get("complete", False))
+        self.failure_attrs = dict(f["failure"].attrs) if "failure" in f else {}
+        self._index = []
+        for name in sorted(f["snapshots"]):
+            a = f["snapshots"][name].attrs
+            self._index.append((name, float(a["time"]), int(a["step"]), str(a["label"]), None))
+
+    def _open_segments(self, seg_dir):
+        self._f = None
+        meta_path = os.path.join(seg_dir, "meta.json")
+        try:
+            with open(meta_path) as fh:
+                self.meta = json.load(fh)
+        except (OSError, ValueError) as e:
+            raise RunFileError(f"{meta_path}: unreadable ({e})") from None
+        self._segments = [os.path.join(seg_dir, n) for n in _segment_files(seg_dir)]
+        self._seg_dir = seg_dir
+        self.complete = False
+        self.failure_attrs = {}
+        self._index = []
+        for k, p in enumerate(self._segments):
+            with _open_h5(p) as f:
+                for name in sorted(f["snapshots"]):
+                    a = f["snapshots"][name].attrs
+                    self._index.append((name, float(a["time"]), int(a["step"]), str(a["label"]), k))
+                if f.attrs.get("final", False):
+                    self.complete = True
+                    self.failure_attrs = dict(f["failure"].attrs) if "failure" in f else {}
+        self._index.sort(key=lambda r: (r[2], r[0]))
+
+    def close(self):
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        self.close()
+
+    # ---- attributes
+    @property
+    def finished(self) -> bool:
+        """True for a run that reached its end (not only a checkpoint)."""
+        return self.complete
+
+    @property
+    def params(self) -> SceneParams:
+        return from_mapping(self.meta["scene"])
+
+    @property
+    def attrs(self) -> dict:
+        """The run's attributes, JSON values decoded."""
+        return dict(self.meta)
+
+    @property
+    def t_start(self) -> float:
+        if "t_start" not in self.meta:
+            raise RunFileError(f"{self.path}: the loading has not started")
+        return float(self.meta["t_start"])
+
+    @property
+    def failure_time(self) -> float | None:
+        if not self.failure_attrs.get("detected", False):
+            return None
+        return float(self.failure_attrs["time"])
+
+    # ---- data
+    def _blocks(self, group_name, fields):
+        where = f"{self.path}:/{group_name}"
+        if self._segments is None:
+            return [_verified_block(self._f[group_name], fields, where)]
+        out = []
+        for p in self._segments:
+            with _open_h5(p) as f:
+                out.append(_verified_block(f[group_name], fields, f"{p}:/{group_name}"))
+        return out
+
+    @property
+    def series(self) -> dict:
+        blocks = [b for b in self._blocks("series", SERIES) if b]
+        if not blocks:
+            return {k: np.zeros(0) for k in SERIES}
+        return {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
+
+    @property
+    def events(self) -> EventLog:
+        blocks = self._blocks("events", EventLog.FIELDS)
+        return EventLog.concatenate(EventLog(*(b[k] for k in EventLog.FIELDS)) for b in blocks)
+
+    def snapshot_names(self) -> list:
+        return [r[0] for r in self._index]
+
+    def snapshot_info(self) -> list:
+        """(name, time, step, label) of every snapshot, in time order."""
+        return [r[:4] for r in self._index]
+
+    def snapshot_times(self) -> np.ndarray:
+        """Loading times of the snapshots."""
+        return np.array([r[1] for r in self._index]) - self.t_start
+
+    def snapshot(self, name_or_index) -> State:
+        if isinstance(name_or_index, (int, np.integer)):
+            row = self._index[name_or_index]
+        else:
+            rows = [r for r in self._index if r[0] == name_or_index]
+            if not rows:
+                raise RunFileError(f"{self.path}: no snapshot {name_or_index!r}")
+            row = rows[0]
+        name, seg = row[0], row[4]
+        if seg is None:
+            return read_state(self._f["snapshots"][name], f"{self.path}: snapshot {name}")
+        p = self._segments[seg]
+        with _open_h5(p) as f:
+            return read_state(f["snapshots"][name], f"{p}: snapshot {name}")
+
+    def snapshot_before(self, t_loading: float):
+        """(name, loading time, label) of the last snapshot at or before ``t_loading``, or None."""
+        best = None
+        for name, t, _, label, _ in self._index:
+            if t - self.t_start <= t_loading + 1e-9:
+                best = (name, t - self.t_start, label)
+        return best
+
+    def snapshot_at(self, t_loading: float) -> State:
+        """The last snapshot at or before loading time ``t_loading``."""
+        best = self.snapshot_before(t_loading)
+        if best is None:
+            raise RunFileError(f"{self.path}: no snapshot at or before loading time {t_loading}")
+        return self.snapshot(best[0])
+
+    def latest_checkpoint(self) -> LoadCheckpoint:
+        """The checkpoint of the last complete segment of an unfinished run."""
+        if self._segments is None or not self._segments:
+            raise RunFileError(f"{self.path}: no checkpoint to resume from")
+        last = self._segments[-1]
+        k = len(self._segments) - 1
+        ring = os.path.join(self._seg_dir, f"ring-{k:06d}.h5")
+        return read_checkpoint(last, ring if f"ring-{k:06d}.h5" in _ring_files(self._seg_dir) else None)
+
+    @property
+    def n_segments(self) -> int:
+        return 0 if self._segments is None else len(self._segments)
+
+
+#: the fields of summary.json, in order
+SUMMARY_FIELDS = ("n", "seed", "dt", "box_length", "f0", "loading_rate", "ke_after_compression",
+                  "ke_after_settling", "prepared_box", "compress_time_used", "jammed", "failure_detected",
+                  "failure_time", "R_failure", "stopped_because", "events", "steps", "snapshots", "resumed",
+                  "wall_time", "run_file")
+
+
+def _num(v):
+    v = float(v)
+    return None if math.isnan(v) else v
+
+
+def run_summary(rf: RunFile, wall_time: float) -> dict:
+    """summary.json of a finished run, from its run file alone (so a resumed run
+    has the same fields, and values, as the uninterrupted one)."""
+    from .protocols import LoadingProtocol
+    from .config import loading_protocol_from_dict
+    params = rf.params
+    prep = rf.meta.get("preparation", {}) or {}
+    proto: LoadingProtocol = loading_protocol_from_dict(rf.meta.get("loading", {}))
+    fa = rf.failure_attrs
+    info = rf.snapshot_info()
+    step0 = int(round(rf.t_start / params.time_step))
+    last_step = info[-1][2] if info else step0
+    return {
+        "n": params.n, "seed": params.seed, "dt": params.time_step, "box_length": params.box_length,
+        "f0": params.f0, "loading_rate": proto.loading_rate(params),
+        "ke_after_compression": prep.get("ke_after_compression"), "ke_after_settling": prep.get("ke_after_settling"),
+        "prepared_box": list(prep.get("box", [])), "compress_time_used": prep.get("compress_time_used"),
+        "jammed": prep.get("jammed"),
+        "failure_detected": bool(fa.get("detected", False)), "failure_time": _num(fa.get("time", math.nan)),
+        "R_failure": _num(fa.get("R", math.nan)), "stopped_because": str(fa.get("stopped_because", "")),
+        "events": len(rf.events), "steps": int(prep.get("steps", 0)) + (last_step - step0),
+        "snapshots": len(info), "resumed": int(rf.meta.get("resumed", 0)),
+        "wall_time": wall_time, "run_file": os.path.basename(rf.path),
+    }
