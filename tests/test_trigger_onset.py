@@ -12,6 +12,9 @@ BG = 1e-10
 BETA = 15.0
 T_ON = 30.0
 C = OnsetCriterion()
+# on noisy series the walk back to the start of the rise can end a few samples
+# early (background noise has rising steps too): allow 5 samples of lag
+NOISY = dataclasses.replace(C, lag=5 * DT)
 
 
 def background(t, sigma, seed):
@@ -58,7 +61,7 @@ def test_bump_that_returns_to_background_is_left_behind():
     # a damped oscillation after a stiffness transition: up to ~5x background, gone in ~2 units
     e = e * (1 + 8 * np.exp(-s / 0.4) * np.sin(2 * np.pi * s / 0.3) ** 2 * (t >= t_bump))
     assert e[(t > 25) & (t < 26)].max() > 4 * BG
-    o = find_onset(t, e)
+    o = find_onset(t, e, NOISY)
     assert o.ok and o.t_onset > 27.0 and abs(o.t_onset - T_ON) < 0.1
     ev = np.array([t_bump, T_ON - 0.005])
     tr = trigger_events(o, ev)
@@ -75,10 +78,11 @@ def ambushed(dip_to_background: bool, sigma=0.03, seed=2):
     if dip_to_background:
         amp = 1 + 3 * np.sin(2 * np.pi * s / 0.25) ** 2          # minima back at the background
     else:
-        amp = 1 + 4 * (1 - np.exp(-s / 0.03)) * (1 + 0.5 * np.sin(2 * np.pi * s / 0.25))  # stays >= ~3x
+        # stays >= ~3x background, with a trough at t2 (else the rise would start at the trough before)
+        amp = 1 + 4 * (1 - np.exp(-s / 0.03)) * (1 - 0.5 * np.cos(2 * np.pi * s / 0.25))
     e[osc] *= amp[osc]
     late = t >= t2
-    level = 1.0 if dip_to_background else 1 + 4 * (1 - math.exp(-0.5 / 0.03))
+    level = 1.0 if dip_to_background else 1 + 2 * (1 - math.exp(-0.5 / 0.03))
     g = BETA * np.minimum(t - t2, 0.9) - 30 * np.maximum(t - t2 - 0.9, 0)
     e[late] *= level * np.exp(g[late])
     return t, e, np.array([t1, t2])
@@ -86,7 +90,7 @@ def ambushed(dip_to_background: bool, sigma=0.03, seed=2):
 
 def test_ambushed_with_oscillation_back_to_background_starts_at_second_change():
     t, e, ev = ambushed(dip_to_background=True)
-    o = find_onset(t, e)
+    o = find_onset(t, e, NOISY)
     assert o.ok and abs(o.t_onset - 30.0) < 0.1
     assert trigger_events(o, ev).index == 1
 
@@ -94,11 +98,11 @@ def test_ambushed_with_oscillation_back_to_background_starts_at_second_change():
 def test_ambushed_with_raised_oscillation_starts_at_first_change():
     # the onset is the start of the oscillation, the paper's t_trigger of Fig. 15
     t, e, ev = ambushed(dip_to_background=False)
-    o = find_onset(t, e)
+    o = find_onset(t, e, NOISY)
     assert o.ok and 29.45 <= o.t_onset < 29.6
     assert trigger_events(o, ev).index == 0
     # with the "back at background" level above the oscillation: the second change
-    o = find_onset(t, e, dataclasses.replace(C, background_factor=8.0))
+    o = find_onset(t, e, dataclasses.replace(NOISY, background_factor=8.0))
     assert o.ok and abs(o.t_onset - 30.0) < 0.1
     assert trigger_events(o, ev).index == 1
 
@@ -141,26 +145,27 @@ def test_rise_rate_and_failure_hint():
 def test_trigger_selection():
     t, e = failure_series(sigma=0.0)
     o = find_onset(t, e)
-    t_on = o.t_onset
-    # single: the last change at or before the onset; later ones are part of the failure
-    ev = np.array([12.0, t_on - 0.5, t_on - 0.002, t_on + 0.2, t_on + 0.3])
+    t_r = o.t_rise
+    assert t_r == pytest.approx(o.t_onset + DT)
+    # single: the last change at or before the first rising sample; later ones are part of the failure
+    ev = np.array([12.0, t_r - 0.5, t_r - 0.002, t_r + 0.2, t_r + 0.3])
     tr = trigger_events(o, ev)
     assert tr.status == "ok" and tr.index == 2 and tr.compound == (2,) and not tr.is_compound
     assert tr.delay == pytest.approx(0.002)
     # compound: changes within compound_window before it, in time order; arrays in any order
-    ev = np.array([t_on + 0.3, t_on - 0.03, t_on - 0.2, t_on - 0.001, t_on - 0.045])
+    ev = np.array([t_r + 0.3, t_r - 0.03, t_r - 0.2, t_r - 0.001, t_r - 0.045])
     tr = trigger_events(o, ev)
     assert tr.index == 3 and tr.compound == (4, 1, 3) and tr.is_compound
     assert trigger_events(o, ev, dataclasses.replace(C, compound_window=0.035)).compound == (1, 3)
     # simultaneous changes (one step): both in the compound, the last logged is the trigger
-    tr = trigger_events(o, np.array([t_on - 0.01, t_on - 0.01]))
+    tr = trigger_events(o, np.array([t_r - 0.01, t_r - 0.01]))
     assert tr.index == 1 and tr.compound == (0, 1)
-    # lag: a change just after the last quiet sample still counts, but not beyond the lag
-    ev = np.array([t_on - 1.0, t_on + 0.03])
-    assert trigger_events(o, ev).index == 1
-    assert trigger_events(o, ev, dataclasses.replace(C, lag=0.0)).index == 0
+    # lag: a change shortly after the first rising sample counts only within the lag
+    ev = np.array([t_r - 1.0, t_r + 0.03])
+    assert trigger_events(o, ev).index == 0
+    assert trigger_events(o, ev, dataclasses.replace(C, lag=0.05)).index == 1
     # nothing before the onset
-    tr = trigger_events(o, np.array([t_on + 0.2, t_on + 1.0]))
+    tr = trigger_events(o, np.array([t_r + 0.2, t_r + 1.0]))
     assert tr.status == "no-event-before-onset" and tr.index == -1 and math.isnan(tr.t_trigger)
     assert trigger_events(o, np.array([])).status == "no-event-before-onset"
 

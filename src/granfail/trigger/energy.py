@@ -21,7 +21,7 @@ Total fit (Sec. V G 1, first paragraph; Table V, upper row)
     the window.
 
 Best fit (Sec. V G 1, second paragraph; Table V, lower row)
-    The paper fits "15 consecutive points" in the more regular late part of
+    The paper fits 15 consecutive samples in the more regular late part of
     the rise, where the contributions to d^2 E_kin/dt^2 are almost constant.
     With only E_kin at hand, "almost constant" is taken to mean that
     ``ln E_kin`` is closest to a straight line: among all windows of

@@ -1,9 +1,9 @@
 """Onset of the kinetic-energy rise to failure, and the status change(s) behind it.
 
-The paper finds each trigger "by examining the simulation data at the point
-where the energy starts to grow" (Sec. V E, first paragraph; Sec. IV intro:
-failure is always preceded by one contact status change, at t_trigger).
-This module makes that step mechanical. Every threshold is a field of
+The paper identifies each trigger by inspecting the data where the kinetic
+energy begins to rise (Sec. V E, first paragraph; by Sec. IV intro a single
+contact status change, at t_trigger, always precedes failure). This module
+makes that step mechanical. Every threshold is a field of
 :class:`OnsetCriterion`.
 
 Onset (:func:`find_onset`), on a finely sampled series ``(t, E_kin)``:
@@ -29,7 +29,8 @@ Onset (:func:`find_onset`), on a finely sampled series ``(t, E_kin)``:
    per time unit; where the rise stops is ``t_onset``. On smooth simulation
    data this is the last quiet sample before the triggering change (the
    quasi-static background drifts far slower than ``rise_rate``); on noisy
-   data it lies between the true start and ``t_cross``. ``rise_rate=inf``
+   data it lands anywhere from a few samples before the true start (noise
+   has rising steps too) up to ``t_cross``. ``rise_rate=inf``
    disables the step (``t_onset = t_cross``).
 
 An ambushed transition (Sec. V C, Fig. 15) starts with a slow, oscillating
@@ -42,9 +43,14 @@ t_trigger in Fig. 15. Raising ``background_factor`` above the oscillation
 moves the onset to the second change.
 
 Trigger (:func:`trigger_events`): the last status change at or before
-``t_onset + lag``. The event that starts the rise happens between the last
-quiet sample and the first rising one, hence ``lag`` should be at least one
-sampling interval. The compound trigger (Sec. V D, Fig. 17) is every change
+``t_rise + lag``, where ``t_rise`` is the first rising sample after
+``t_onset``. E_kin cannot respond before the change that starts the rise,
+so on smooth data the trigger lies before ``t_rise`` and ``lag = 0``
+(default) is right; changes after ``t_rise`` belong to the failure itself
+(in a run of the project, N = 32, a contact sliding 0.04 after the start of
+the rise would otherwise be taken). On noisy data the walk of step 3 may
+stop a few samples early; a ``lag`` of a few sampling intervals allows for
+that. The compound trigger (Sec. V D, Fig. 17) is every change
 within ``compound_window`` before the trigger, the trigger included. Event
 times must be on the clock of the series (the event log of a run counts
 from the start of the simulation, the loading series from the start of
@@ -75,7 +81,7 @@ class OnsetCriterion:
     background_factor: float = 2.0
     rise_rate: float = 0.5
     min_background_points: int = 5
-    lag: float = 0.05
+    lag: float = 0.0
     compound_window: float = 0.05
     max_iterations: int = 20
 
@@ -106,19 +112,22 @@ class Onset:
     ``failure_factor`` times the background; ``t_failure``, ``t_cross`` and
     ``t_onset`` are NaN) or ``"no-return"`` (the rise does not come back to
     the background within ``background_gap`` before ``t_failure``;
-    ``t_cross`` and ``t_onset`` are NaN). ``rise_factor`` is the largest
+    ``t_cross``, ``t_onset`` and ``t_rise`` are NaN). ``t_rise`` is the
+    sample just after ``t_onset``, the first of the rise. ``rise_factor`` is the largest
     E_kin over the background, ``t_peak`` its time; ``index_*`` are sample
     indices (-1 when undefined).
     """
 
     status: str
     t_onset: float
+    t_rise: float
     t_cross: float
     t_failure: float
     background: float
     rise_factor: float
     t_peak: float
     index_onset: int
+    index_rise: int
     index_cross: int
     index_failure: int
     criterion: OnsetCriterion = field(repr=False)
@@ -128,9 +137,8 @@ class Onset:
         return self.status == "ok"
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["criterion"] = asdict(self.criterion)
-        return d
+        """Plain dict, the criterion as a nested dict."""
+        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -140,7 +148,10 @@ class TriggerEvents:
     ``status`` is ``"ok"``, ``"no-onset"`` (the onset itself was not found)
     or ``"no-event-before-onset"``. ``index`` is the trigger (-1 if none),
     ``compound`` the changes within ``compound_window`` before it, in time
-    order, the trigger last; ``delay`` = ``t_onset - t_trigger``.
+    order, the trigger last; ``delay = t_rise - t_trigger`` (>= -lag), the
+    time from the trigger to the first rising sample: a delay of many
+    sampling intervals means no change came right before the rise, a case to
+    inspect by hand.
     """
 
     status: str
@@ -202,9 +213,11 @@ def find_onset(t, ekin, criterion: OnsetCriterion = OnsetCriterion(), t_failure:
 
     def result(status, bg, k_on=-1, k_cross=-1, k_f=-1):
         tt = lambda k: float(t[k]) if k >= 0 else nan  # noqa: E731
-        return Onset(status=status, t_onset=tt(k_on), t_cross=tt(k_cross), t_failure=tt(k_f), background=bg,
-                     rise_factor=float(e[k_peak] / bg) if bg > 0 else math.inf, t_peak=float(t[k_peak]),
-                     index_onset=k_on, index_cross=k_cross, index_failure=k_f, criterion=c)
+        k_rise = k_on + 1 if k_on >= 0 else -1
+        return Onset(status=status, t_onset=tt(k_on), t_rise=tt(k_rise), t_cross=tt(k_cross), t_failure=tt(k_f),
+                     background=bg, rise_factor=float(e[k_peak] / bg) if bg > 0 else math.inf,
+                     t_peak=float(t[k_peak]), index_onset=k_on, index_rise=k_rise, index_cross=k_cross,
+                     index_failure=k_f, criterion=c)
 
     # 1. fixed point of (background before t_failure, first crossing after that background)
     k_f = -1
@@ -241,7 +254,7 @@ def trigger_events(onset: Onset, event_times, criterion: OnsetCriterion | None =
     nan = float("nan")
     if not onset.ok:
         return TriggerEvents(status="no-onset", index=-1, t_trigger=nan, compound=(), delay=nan)
-    cand = np.nonzero(te <= onset.t_onset + c.lag)[0]
+    cand = np.nonzero(te <= onset.t_rise + c.lag)[0]
     if cand.size == 0:
         return TriggerEvents(status="no-event-before-onset", index=-1, t_trigger=nan, compound=(), delay=nan)
     # the latest candidate; among simultaneous ones the last logged
@@ -251,4 +264,4 @@ def trigger_events(onset: Onset, event_times, criterion: OnsetCriterion | None =
     comp = comp[comp != index]
     comp = comp[np.lexsort((comp, te[comp]))]
     return TriggerEvents(status="ok", index=index, t_trigger=t_trig, compound=tuple(int(k) for k in comp) + (index,),
-                         delay=onset.t_onset - t_trig)
+                         delay=onset.t_rise - t_trig)
