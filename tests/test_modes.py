@@ -1,12 +1,22 @@
-"""Null-mode classification, pseudoinverse velocities and stability measures (granfail.modes)."""
+"""Null-mode classification, pseudoinverse velocities and stability measures (granfail.modes).
+
+Tolerances are bounds, not measured values: the null vectors come from
+LAPACK (granfail.spectrum.dense_singular_triplets), whose null subspace is
+within the sin-theta bound B3 of the granfail.spectrum docstring of the exact
+one (:func:`null_bound`); a product of m terms is exact up to
+``m eps sum|terms|`` (the standard dot-product bound, :func:`dot_bound`);
+the pseudoinverse solution is compared through the bound of
+:func:`pinv_bound`.
+"""
 from functools import lru_cache
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from granfail.contacts import FRICTIONLESS, SLIDING_POS, STICKING, ContactNetwork, contact_network
 from granfail.kernel import DAMP_CENTRE_OF_MASS, DAMP_GRAINS, KernelParams, Stepper
-from granfail.modes import (ANGLE_TOL, PinvError, classify_null_modes, load_rate_vector, pinv_velocities,
+from granfail.modes import (PinvError, classify_null_modes, load_rate_vector, pinv_velocities,
                             stability_measures, trivial_motions, velocity_vector)
 from granfail.params import ContactLaw, SceneParams
 from granfail.protocols import LoadingProtocol, load, prepare
@@ -47,6 +57,41 @@ def _dense_null(k):
     return r, r.right[:, :r.null_dim]
 
 
+EPS = np.finfo(float).eps
+
+
+def null_bound(k, r):
+    """B3 (granfail.spectrum) for the null group of the dense result r of k: the largest sine between
+    the computed and the exact null spaces, plus ``n eps`` for the rounding of what is derived from them
+    (orthonormalisation, projections)."""
+    kd = k.toarray() if hasattr(k, "toarray") else np.asarray(k)
+    n, d = kd.shape[0], r.null_dim
+    fl = n * EPS * r.sigma_max
+    V, U, s = r.right[:, :d], r.left[:, :d], r.values[:d]
+    r1 = np.linalg.norm(kd @ V - U * s, axis=0) + fl
+    r2 = np.linalg.norm(kd.T @ U - V * s, axis=0) + fl
+    delta = r.values[d] - s.max() - fl     # LAPACK's first nonzero value, itself accurate to fl
+    return float(np.sqrt(np.sum(r1 ** 2 + r2 ** 2)) / delta) + n * EPS
+
+
+def dot_bound(A, x):
+    """Entrywise bound on the rounding of A @ x (sparse or dense): (m + 1) eps (|A| |x|), m the largest
+    number of terms in a row; the + 1 covers the rounding of the entries of A themselves."""
+    A = sp.csr_matrix(A)
+    m = int(np.diff(A.indptr).max()) if A.nnz else 0
+    return (m + 1) * EPS * (abs(A) @ np.abs(x))
+
+
+def pinv_bound(kd, v, ref, f, Z, Y, sigma_d):
+    """|v - ref| for two approximations of k^+ f: both are (nearly) in the row space of k, where
+    ``|x| <= |k x| / sigma_d`` (sigma_d the smallest nonzero singular value), and k x - P f with
+    ``P f = f - Y Y^T f`` is each one's own residual; their null parts are added as they are."""
+    pf = f - Y @ (Y.T @ f)
+    res_v, res_ref = np.linalg.norm(kd @ v - pf), np.linalg.norm(kd @ ref - pf)
+    null = np.linalg.norm(Z.T @ v) + np.linalg.norm(Z.T @ ref)
+    return (res_v + res_ref) / sigma_d + null + kd.shape[0] * EPS * np.linalg.norm(ref)
+
+
 def test_square_lattice_rotation_mechanism_is_rotational():
     law = ContactLaw()
     net = square_lattice()
@@ -57,10 +102,11 @@ def test_square_lattice_rotation_mechanism_is_rotational():
     modes = classify_null_modes(Z, net, dofs)
     assert modes.counts == {"trivial": 2, "rotational": 1, "nontrivial": 0, "total": 3}
     rot = modes.rotational[:, 0]
+    tol = null_bound(k, r)
     # Fig. 5: only r theta moves, with equal magnitude and alternating sign (a checkerboard)
-    assert np.abs(np.delete(rot, dofs.rotational())).max() < 1e-12
+    assert np.abs(np.delete(rot, dofs.rotational())).max() <= tol
     spins = rot[dofs.rotational()].reshape(4, 4)
-    assert np.allclose(np.abs(spins), 0.25, atol=1e-10)
+    assert np.allclose(np.abs(spins), 0.25, rtol=0, atol=tol)
     assert np.all(spins[:, :-1] * spins[:, 1:] < 0) and np.all(spins[:-1, :] * spins[1:, :] < 0)
     # the count of Eqs. 12-14 misses it, the numerical solution space does not (NOTES point 5)
     h = hyperstaticity(net, dofs, law)
@@ -71,7 +117,7 @@ def test_classification_is_by_subspace_not_by_vector():
     net = square_lattice()
     dofs = dof_map(net)
     k, _ = assemble_coo(net, ContactLaw(), dofs)
-    _, Z = _dense_null(k)
+    r, Z = _dense_null(k)
     rng = np.random.Generator(np.random.PCG64(7))
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     mixed = Z @ q                      # every vector now mixes translations and the rotation
@@ -81,7 +127,8 @@ def test_classification_is_by_subspace_not_by_vector():
     assert modes.counts["trivial"] == 2 and modes.counts["rotational"] == 1
     T = trivial_motions(net, dofs)
     # the trivial basis found is the span of the two translations
-    assert np.linalg.svd(modes.trivial - T[:, :2] @ (T[:, :2].T @ modes.trivial), compute_uv=False).max() < 1e-10
+    sines = np.linalg.svd(modes.trivial - T[:, :2] @ (T[:, :2].T @ modes.trivial), compute_uv=False)
+    assert sines.max() <= null_bound(k, r)
 
 
 def test_translation_moves_the_walls_with_the_grains():
@@ -90,8 +137,9 @@ def test_translation_moves_the_walls_with_the_grains():
     T = trivial_motions(net, dofs)
     k, kg = assemble_coo(net, ContactLaw(), dofs)
     assert T.shape[1] == 2                   # all grain contacts sticking: no free spin
-    assert np.abs(k @ T).max() < 1e-12 * abs(k).max()
-    assert np.abs(kg @ T).max() < 1e-12 * abs(k).max()
+    # exactly null: what is left is the rounding of the entries and of the product
+    assert np.all(np.abs(k @ T) <= dot_bound(k, T))
+    assert np.all(np.abs(kg @ T) <= dot_bound(kg, T))
     slot = dofs.wall_slot
     assert T[slot[LEFT], 0] == T[slot[RIGHT], 0] == T[0, 0] and T[slot[TOP], 0] == 0
     assert T[slot[BOTTOM], 1] == T[slot[TOP], 1] == T[1, 1] and T[slot[LEFT], 1] == 0
@@ -120,7 +168,16 @@ def test_nearly_singular_is_not_null():
     assert dense.null_dim == 3
     sparse = smallest_singular_triplets(stf.k, nsv=6)
     assert sparse.null_dim == 3 and sparse.null_rtol == NULL_RTOL
-    assert abs(sparse.values[3] - dense.values[3]) < 1e-6 * dense.values[3]
+    # B2 (granfail.spectrum) on both sides: a 1e-7 sigma_max value is in the tiny group, so each value
+    # is within its residual rho = max(|k v - s u|, |k^T u - s v|) (+ rounding) of the exact one
+    kd = stf.k_csr.toarray()
+
+    fl = kd.shape[0] * EPS * dense.sigma_max
+
+    def rho(r, i):
+        v, u, s = r.right[:, i], r.left[:, i], r.values[i]
+        return max(np.linalg.norm(kd @ v - s * u), np.linalg.norm(kd.T @ u - s * v)) + 2 * fl
+    assert abs(sparse.values[3] - dense.values[3]) <= rho(sparse, 3) + rho(dense, 3)
     modes = classify_null_modes(sparse.right[:, :sparse.null_dim], net, stf.dofs)
     assert modes.counts == {"trivial": 2, "rotational": 1, "nontrivial": 0, "total": 3}
     # handing the soft vector to the classifier along with the null ones does not make
@@ -222,9 +279,10 @@ def test_pinv_velocities_equal_numpy_pinv(backend, method):
     ref = np.linalg.pinv(kd, rcond=NULL_RTOL) @ f
     k = stf if backend == "petsc" else stf.k_csr
     res = pinv_velocities(k, f, null_vectors=Z, left_null_vectors=Y if method == "bordered" else None)
-    assert res.converged and method in res.method.lower() or (method == "bordered" and "bordered" in res.method)
-    assert np.linalg.norm(res.v - ref) < 1e-8 * np.linalg.norm(ref)
-    assert np.abs(Z.T @ res.v).max() < 1e-12 * np.linalg.norm(ref)
+    assert method in res.method.lower()      # (it raises when it does not converge)
+    assert np.linalg.norm(res.v - ref) <= pinv_bound(kd, res.v, ref, f, Z, Y, r.values[r.null_dim])
+    # Z is projected out of the result: one projection leaves the rounding n eps |v| (twice: the input's)
+    assert np.abs(Z.T @ res.v).max() <= 2 * kd.shape[0] * EPS * np.linalg.norm(res.v)
     stf.destroy()
 
 
@@ -241,7 +299,7 @@ def test_pinv_with_a_force_outside_the_range():
     assert np.linalg.norm(Y.T @ f) > 0.1 * np.linalg.norm(f)
     ref = np.linalg.pinv(kd, rcond=NULL_RTOL) @ f
     res = pinv_velocities(stf, f, null_vectors=Z, left_null_vectors=Y)
-    assert np.linalg.norm(res.v - ref) < 1e-8 * np.linalg.norm(ref)
+    assert np.linalg.norm(res.v - ref) <= pinv_bound(kd, res.v, ref, f, Z, Y, r.values[r.null_dim])
     stf.destroy()
 
 
@@ -292,7 +350,8 @@ def test_measures_of_a_state_moving_with_v_th():
     r = dense_singular_triplets(stf.k_csr.toarray(), 6)
     Z = r.right[:, :r.null_dim]
     f = load_rate_vector(stf.dofs, eps)
-    vth = pinv_velocities(stf.k_csr, f, null_vectors=Z).v
+    pv = pinv_velocities(stf.k_csr, f, null_vectors=Z)
+    vth = pv.v
     # put v_th into the state's velocities (in full DOF order)
     s = state.copy()
     full = stf.dofs.expand(vth)
@@ -300,25 +359,35 @@ def test_measures_of_a_state_moving_with_v_th():
     s.vel = full[:3 * n].reshape(n, 3)[:, :2].copy()
     s.omega = full[:3 * n].reshape(n, 3)[:, 2] / s.radius
     s.wall_vel = full[3 * n:].copy()
-    assert np.allclose(velocity_vector(s, stf.dofs), vth)
+    v = velocity_vector(s, stf.dofs)
+    assert np.all(np.abs(v - vth) <= 2 * EPS * np.abs(vth))   # r (omega / r): two roundings
     # a made-up nontrivial mode: v_th itself and something orthogonal to it
     other = np.roll(vth, 3)
     other -= vth * (vth @ other) / (vth @ vth)
     m = stability_measures(stf, s, eps, v_th=vth, nontrivial=np.column_stack([vth, other]))
-    assert m["delta"] < 1e-8
-    assert m["vkv_over_vv"] == pytest.approx(m["vthkvth_over_vthvth"], rel=1e-12)
     kd = stf.k_csr.toarray()
     kt = (stf.k_csr + stf.k_geo_csr).toarray()
-    assert m["vktotv_over_vv"] == pytest.approx(vth @ kt @ vth / (vth @ vth), rel=1e-10)
-    assert m["k_micro"] == pytest.approx(np.linalg.norm(f) / np.linalg.norm(vth), rel=1e-12)
-    nf, nv = f / np.linalg.norm(f), vth / np.linalg.norm(vth)
-    assert m["k_micro_nkn"] == pytest.approx(nf @ kd @ nv, rel=1e-10)
-    assert m["null_overlaps"][0] == pytest.approx(1.0, abs=1e-12)
-    assert m["null_overlaps"][1] < 1e-12
-    assert m["null_fraction"] == pytest.approx(1.0, abs=1e-12)
+    n_dof, fn, vn = kd.shape[0], np.linalg.norm(f), np.linalg.norm(vth)
+    # Delta is the relative residual |f - k v| / |f| of v = v_th, which pinv_velocities reported (and
+    # checked) for the same vector: equal up to the rounding of k v and of the two roundings of v
+    round_kv = np.linalg.norm(dot_bound(kd, v) + 2 * EPS * (np.abs(kd) @ np.abs(v))) / fn
+    assert abs(m["delta"] - pv.residual) <= round_kv
+
+    def quad(K, x, y):
+        """Rounding of x^T K y (two products): dot_bound twice, with the two roundings of v above."""
+        return 2 * float(np.abs(x) @ dot_bound(K, y)) + 4 * EPS * float(np.abs(x) @ (np.abs(K) @ np.abs(y)))
+    assert abs(m["vkv_over_vv"] - m["vthkvth_over_vthvth"]) <= 2 * quad(kd, vth, vth) / (vth @ vth)
+    assert abs(m["vktotv_over_vv"] - vth @ kt @ vth / (vth @ vth)) <= 2 * quad(kt, vth, vth) / (vth @ vth)
+    # norms and normalised products: n eps per norm, relative
+    assert m["k_micro"] == pytest.approx(fn / vn, rel=2 * n_dof * EPS)
+    nf, nv = f / fn, vth / vn
+    assert abs(m["k_micro_nkn"] - nf @ kd @ nv) <= 2 * quad(kd, nf, nv) + 4 * n_dof * EPS * abs(nf @ kd @ nv)
+    assert m["null_overlaps"][0] == pytest.approx(1.0, abs=2 * n_dof * EPS)
+    assert m["null_overlaps"][1] <= 2 * n_dof * EPS      # other is vth's complement (one projection)
+    assert m["null_fraction"] == pytest.approx(1.0, abs=2 * n_dof * EPS)
     lx, ly = s.box_lengths()
     eps_dot = (s.wall_vel[TOP] - s.wall_vel[BOTTOM]) / ly - (s.wall_vel[RIGHT] - s.wall_vel[LEFT]) / lx
-    assert m["k_macro"] == pytest.approx(-(eps / lx) / eps_dot, rel=1e-12)
+    assert m["k_macro"] == pytest.approx(-(eps / lx) / eps_dot, rel=16 * EPS)   # the same few operations
     stf.destroy()
 
 
@@ -327,4 +396,3 @@ def test_classify_rejects_wrong_length():
     dofs = dof_map(net)
     with pytest.raises(ValueError, match="entries"):
         classify_null_modes(np.zeros((dofs.size + 1, 2)), net, dofs)
-    assert ANGLE_TOL < 1e-3

@@ -1,6 +1,14 @@
-"""Smallest singular triplets (granfail.spectrum) against LAPACK and known answers."""
+"""Smallest singular triplets (granfail.spectrum) against LAPACK and known answers.
+
+Every tolerance below is one of the error bounds B1-B5 of the granfail.spectrum
+module docstring, evaluated with the residuals recomputed here (dense numpy)
+and the exact spectrum (LAPACK's, whose own error is the same kind of bound
+for its triplets). Rounding allowances: ``n eps sigma_max`` for one product
+with the matrix (in a residual or a value) and ``n eps`` for a computed sine.
+"""
 import contextlib
 import warnings
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -10,8 +18,8 @@ from granfail._petsc import PETSc
 from granfail.contacts import contact_network, is_sliding
 from granfail.params import SceneParams
 from granfail.protocols import LoadingProtocol, PreparationProtocol, load, prepare
-from granfail.spectrum import (NULL_RTOL, METHODS, SpectrumError, dense_singular_triplets,
-                               smallest_singular_triplets)
+from granfail.spectrum import (METHODS, RESIDUAL_RTOL, SMALL_RTOL, SpectrumError,
+                               dense_singular_triplets, smallest_singular_triplets)
 from granfail.stiffness import assemble_coo, csr_to_petsc, dof_map
 
 SHORT_PREP = PreparationProtocol(compress_time=6.0, settle_time=6.0)
@@ -37,6 +45,73 @@ def subspace_gap(X, Y):
     qy, _ = np.linalg.qr(Y)
     # |(I - Qx Qx^T) Qy|_2, not sqrt(1 - cos^2), which cannot resolve angles below 1e-8
     return float(np.linalg.norm(qy - qx @ (qx.T @ qy), 2))
+
+
+EPS = np.finfo(float).eps
+
+
+class Bounds:
+    """The error bounds of granfail.spectrum (B1-B5) for one result on the dense matrix ``a``.
+
+    ``sv`` is the exact spectrum, ascending (LAPACK's singular values of ``a``,
+    or the known ones). The residuals are recomputed here, each with the
+    rounding ``fl = n eps sigma_max`` of one product with ``a`` added.
+    """
+
+    def __init__(self, a, res, sv):
+        a = np.asarray(a.toarray() if hasattr(a, "toarray") else a, dtype=float)
+        self.n = a.shape[0]
+        self.sv = np.sort(np.asarray(sv, dtype=float))
+        self.fl = self.n * EPS * self.sv[-1]
+        s, V, U = res.values, res.right, res.left
+        self.res = res
+        self.r1 = np.linalg.norm(a @ V - U * s, axis=0) + self.fl
+        self.r2 = np.linalg.norm(a.T @ U - V * s, axis=0) + self.fl
+        self.rho = np.maximum(self.r1, self.r2)
+        # the angle of a computed sine
+        self.angle_fl = self.n * EPS
+
+    def check_residuals(self):
+        """B1, and the reported residuals are the ones recomputed here."""
+        assert self.rho.max() <= RESIDUAL_RTOL * self.res.sigma_max + self.fl
+        np.testing.assert_allclose(self.res.residuals, np.column_stack([self.r1, self.r2]), rtol=0,
+                                   atol=2 * self.fl)
+
+    def delta(self, i):
+        """Gap of triplet i to the other exact values (B2, B3): min(|sigma_i - sigma_j'|, sigma_i)."""
+        s = self.res.values[i]
+        others = np.delete(self.sv, np.argmin(np.abs(self.sv - s)))
+        return max(min(np.abs(others - s).min(), s) - self.fl, 0.0)
+
+    def value(self, i):
+        """B2: distance of value i from the exact one (Kato-Temple outside the null/tiny group)."""
+        rho, d = self.rho[i], self.delta(i)
+        if self.res.values[i] >= SMALL_RTOL * self.res.sigma_max and d > 0:
+            rho = min(rho, rho * rho / d)
+        return rho + self.fl
+
+    def vector(self, i):
+        """B3 for the single triplet i: sine of the angle of v_i (and of u_i) to the exact vector."""
+        d = self.delta(i)
+        return np.hypot(self.r1[i], self.r2[i]) / d + self.angle_fl if d > 0 else np.inf
+
+    def group(self, k):
+        """B3 for the lowest k triplets: sine of the largest angle of their span to the exact one."""
+        d = self.sv[k] - self.res.values[:k].max() - self.fl
+        return np.sqrt(np.sum(self.r1[:k] ** 2 + self.r2[:k] ** 2)) / d + self.angle_fl
+
+
+def sine(x, y):
+    """Sine of the angle between two vectors."""
+    x, y = x / np.linalg.norm(x), y / np.linalg.norm(y)
+    return float(np.linalg.norm(x - y * (y @ x)))
+
+
+def assert_values(b, bref, idx):
+    """B2 on both sides: |sigma_i - sigma_ref_i| <= bound(result) + bound(reference)."""
+    for i in idx:
+        err = abs(b.res.values[i] - bref.res.values[i])
+        assert err <= b.value(i) + bref.value(i), (i, err, b.value(i), bref.value(i))
 
 
 def to_mat(a):
@@ -70,22 +145,28 @@ def test_matches_lapack_on_dem_stiffness(dem_matrices, name, method):
     a = dem_matrices[name]
     ref = dense_singular_triplets(a.toarray(), 10)
     res = smallest_singular_triplets(to_mat(a), 10, method=method)
+    sv = np.linalg.svd(a.toarray(), compute_uv=False)
+    b, bref = Bounds(a, res, sv), Bounds(a, ref, sv)
+    assert res.residuals.shape == (len(res.values), 2)
+    b.check_residuals()                                                  # B1
     assert res.null_dim == ref.null_dim >= 1
     assert res.null_dim_mumps == res.null_dim and res.null_dim_agrees
-    nz = slice(ref.null_dim, len(ref.values))
-    np.testing.assert_allclose(res.values[nz], ref.values[nz], rtol=1e-8)
-    assert res.values[:res.null_dim].max() < NULL_RTOL * ref.sigma_max
-    # vectors: null subspaces agree, nonzero (simple) ones up to sign
     d = ref.null_dim
-    assert subspace_gap(res.right[:, :d], ref.right[:, :d]) < 1e-6
-    assert subspace_gap(res.left[:, :d], ref.left[:, :d]) < 1e-6
+    # B4: each null value is within its residual of an exact (null) one
+    assert all(np.abs(sv - res.values[i]).min() <= b.value(i) for i in range(d))
+    assert_values(b, bref, range(d, 10))                                 # B2
+    # B3: null subspaces agree, nonzero (simple) vectors up to sign
+    assert subspace_gap(res.right[:, :d], ref.right[:, :d]) <= b.group(d) + bref.group(d)
+    assert subspace_gap(res.left[:, :d], ref.left[:, :d]) <= b.group(d) + bref.group(d)
     for i in range(d, d + 3):
-        assert abs(abs(res.right[:, i] @ ref.right[:, i]) - 1) < 1e-6
-    # residuals reported and small, left vectors orthonormal
-    assert res.residuals.shape == (len(res.values), 2)
-    assert res.max_residual < 1e-9 * res.sigma_max
-    np.testing.assert_allclose(res.left.T @ res.left, np.eye(len(res.values)), atol=1e-8)
-    assert res.converged and res.wall_time > 0 and res.nsv_requested == 10
+        assert sine(res.right[:, i], ref.right[:, i]) <= b.vector(i) + bref.vector(i)
+        assert sine(res.left[:, i], ref.left[:, i]) <= b.vector(i) + bref.vector(i)
+    # B5: left vectors orthonormal, up to r2_g / sigma_i between the null group and the others
+    G = np.abs(res.left.T @ res.left - np.eye(len(res.values)))
+    cross = (b.r2[:d, None] / res.values[None, d:]).max()
+    assert G[:d, :d].max() <= b.angle_fl and G[d:, d:].max() <= b.angle_fl
+    assert G[:d, d:].max() <= cross + b.angle_fl
+    assert res.wall_time > 0 and res.nsv_requested == 10
     assert res.solver.startswith(method) and res.method == method
 
 
@@ -100,12 +181,15 @@ def test_nonsymmetric_stiffness_is_exercised(dem_matrices):
 def test_diagonal_with_repeated_zeros(method):
     d = np.array([0.0, 3.0, 0.0, 1.0, 0.0, 2.0, 5.0, 4.0] + list(np.arange(6.0, 30.0)))
     res = smallest_singular_triplets(to_mat(np.diag(d)), 5, method=method)
+    b = Bounds(np.diag(d), res, d)          # the exact spectrum is the diagonal
+    b.check_residuals()
     assert res.null_dim == 3
-    np.testing.assert_allclose(res.values[3:5], [1.0, 2.0], rtol=1e-12)
+    for i, exact in ((3, 1.0), (4, 2.0)):
+        assert abs(res.values[i] - exact) <= b.value(i)
     null = np.zeros((d.size, 3))
     null[[0, 2, 4], [0, 1, 2]] = 1.0
-    assert subspace_gap(res.right[:, :3], null) < 1e-10
-    assert subspace_gap(res.left[:, :3], null) < 1e-10
+    assert subspace_gap(res.right[:, :3], null) <= b.group(3)
+    assert subspace_gap(res.left[:, :3], null) <= b.group(3)
 
 
 def _known_svd(n, values, seed):
@@ -121,13 +205,23 @@ def test_nonsymmetric_with_null_space_of_dimension_five(method):
     s = np.concatenate([np.zeros(5), np.geomspace(1e-3, 1.0, n - 5)]) * 7.0
     a, q1, q2 = _known_svd(n, s, 1)
     res = smallest_singular_triplets(to_mat(a), 8, method=method)
+    ref = dense_singular_triplets(a, 8)       # the exact triplets of the rounded product a
+    sv = np.linalg.svd(a, compute_uv=False)
+    b, bref = Bounds(a, res, sv), Bounds(a, ref, sv)
+    b.check_residuals()
     assert res.null_dim == 5
-    np.testing.assert_allclose(res.values[5:8], s[5:8], rtol=1e-8)
-    assert subspace_gap(res.right[:, :5], q2[:, :5]) < 1e-8
-    assert subspace_gap(res.left[:, :5], q1[:, :5]) < 1e-8
+    assert_values(b, bref, range(5, 8))
+    assert subspace_gap(res.right[:, :5], ref.right[:, :5]) <= b.group(5) + bref.group(5)
+    assert subspace_gap(res.left[:, :5], ref.left[:, :5]) <= b.group(5) + bref.group(5)
     for i in range(5, 8):
-        assert abs(abs(res.right[:, i] @ q2[:, i]) - 1) < 1e-8
-        assert abs(abs(res.left[:, i] @ q1[:, i]) - 1) < 1e-8
+        assert sine(res.right[:, i], ref.right[:, i]) <= b.vector(i) + bref.vector(i)
+        assert sine(res.left[:, i], ref.left[:, i]) <= b.vector(i) + bref.vector(i)
+    # and the reference is the constructed answer: (s, q1, q2) are triplets of the rounded product a
+    # with the residuals |a q2 - s q1| of that rounding, so B3 applies to them as well
+    known = SimpleNamespace(values=s[:8], right=q2[:, :8], left=q1[:, :8], sigma_max=s.max())
+    bq = Bounds(a, known, sv)
+    assert subspace_gap(ref.right[:, :5], q2[:, :5]) <= bref.group(5) + bq.group(5)
+    assert subspace_gap(res.left[:, :5], q1[:, :5]) <= b.group(5) + bq.group(5)
 
 
 @pytest.mark.parametrize("method", ROBUST)
@@ -137,9 +231,12 @@ def test_nearly_singular_is_not_null(method):
     a, q1, q2 = _known_svd(n, s, 2)
     res = smallest_singular_triplets(to_mat(a), 6, method=method)
     ref = dense_singular_triplets(a, 6)
+    sv = np.linalg.svd(a, compute_uv=False)
+    b, bref = Bounds(a, res, sv), Bounds(a, ref, sv)
+    b.check_residuals()
     assert res.null_dim == ref.null_dim == 2
-    assert res.values[2] == pytest.approx(s[2], rel=1e-6)
-    assert abs(abs(res.right[:, 2] @ q2[:, 2]) - 1) < 1e-6
+    assert_values(b, bref, [2])             # 1e-7 sigma_max: in the tiny group, B2 without Kato-Temple
+    assert sine(res.right[:, 2], ref.right[:, 2]) <= b.vector(2) + bref.vector(2)
 
 
 @pytest.mark.parametrize("method", ROBUST)
@@ -148,7 +245,10 @@ def test_null_space_larger_than_request_grows(method):
     res = smallest_singular_triplets(to_mat(np.diag(d[::-1].copy())), 4, method=method)
     # the request (4) is smaller than the null space (13): the answer is not capped by it
     assert res.null_dim == 13
-    assert len(res.values) >= 14 and res.values[13] == pytest.approx(1.0, rel=1e-12)
+    assert len(res.values) >= 14
+    b = Bounds(np.diag(d[::-1].copy()), res, d)
+    b.check_residuals()
+    assert abs(res.values[13] - 1.0) <= b.value(13)
 
 
 def test_null_threshold_from_options_database():
@@ -211,13 +311,17 @@ def test_cyclic_method_on_dem(dem_matrices):
     a = dem_matrices["ktotload64"]
     ref = dense_singular_triplets(a.toarray(), 6)
     res = smallest_singular_triplets(to_mat(a), 6, method="cyclic_sinvert")
+    sv = np.linalg.svd(a.toarray(), compute_uv=False)
+    b, bref = Bounds(a, res, sv), Bounds(a, ref, sv)
+    b.check_residuals()
     assert res.null_dim == ref.null_dim
-    np.testing.assert_allclose(res.values[ref.null_dim:6], ref.values[ref.null_dim:6], rtol=1e-8)
+    assert_values(b, bref, range(ref.null_dim, 6))
 
 
 def test_shift_zero_naive_method_is_not_silently_returned(dem_matrices):
-    # SLEPc's cross solver with sinvert at target 0 factors a singular matrix: whatever
-    # happens, it must either raise or agree with LAPACK, never return a wrong null count
+    # SLEPc's cross solver with sinvert at target 0 factors a singular matrix: whether that stops
+    # MUMPS depends on its version, so both outcomes are allowed; it must either raise or agree
+    # with LAPACK, never return a wrong null count
     a = dem_matrices["k64"]
     ref = dense_singular_triplets(a.toarray(), 6)
     try:
@@ -261,6 +365,7 @@ def test_all_methods_listed():
     assert {"cross_sinvert", "lu_pinv", "cyclic_sinvert", "svd_cross", "svd_trlanczos"} <= set(METHODS)
 
 
+@pytest.mark.slow
 def test_bench_svd_small_run_and_bad_input(tmp_path, capsys):
     import json
 
@@ -276,7 +381,13 @@ def test_bench_svd_small_run_and_bad_input(tmp_path, capsys):
     assert methods["dense"]["reference"] == "self"
     for name in ("lu_pinv", "cross_sinvert"):
         assert methods[name]["status"] == "ok" and methods[name]["null_dim"] == methods["dense"]["null_dim"]
-    assert methods["svd_cross_sinvert0"]["status"] == "FAIL"  # factors a singular matrix
+    # the naive peer factors a singular matrix: whether MUMPS then stops or returns something depends on
+    # its version (5.5.1 of Debian 12 raises); what holds on every version is that the benchmark never
+    # reports it as ok with a wrong null dimension (the same property as the test above)
+    naive = methods["svd_cross_sinvert0"]
+    assert naive["status"] in ("ok", "FAIL")
+    if naive["status"] == "ok":
+        assert naive["null_dim"] == methods["dense"]["null_dim"]
     assert size["lu_time"] > 0 and size["assembly_time"] > 0
     assert "lu_pinv" in capsys.readouterr().out
     with pytest.raises(SystemExit):

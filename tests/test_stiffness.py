@@ -2,12 +2,21 @@
 
 The finite-difference tests are the reference for everything else: k_tot must
 be the central-difference Jacobian -df/du of granfail.kernel.incremental_forces
-(frozen statuses, no damping), and k must be -c(x0) dF/du. Measured
-agreement (max |error| / max |k|, central step h = min(1e-6, overlap_min / 10)):
-3e-11 (N = 16, forced statuses), 6e-10 (N = 64, forced; h = 1.4e-7 because of a
-small overlap), 2e-10 (N = 64 loaded, the DEM's own sliding contacts); k_geo
-alone, relative to max |k_geo| (~8e-4 max |k|): 1e-8 or better. Asserted: 1e-6
-for k and k_tot, 1e-5 for k_geo on its own.
+(frozen statuses, no damping), and k must be -c(x0) dF/du.
+
+The tolerance is the error bound of the central difference with step h
+(:func:`fd_bound`), entrywise and absolute: truncation ``h^2 / 6 max|f3|``
+(f3 the third derivative of the forces) plus rounding ``2 e_f / (2 h)``, where
+e_f is the rounding of one force evaluation. The forces are springs along the
+branch vectors, ``f = k delta n`` with ``n = d / |d|``; each derivative of n
+costs a factor ~1/l (l the shortest branch, at most 3 terms per order), so
+``|f3| <= 15 (k_max / l^2 + F_max / l^3)``. A force is evaluated at the
+displaced positions ``x0 + u``, rounded to ``eps |x|``, which the springs turn
+into ``e_f <= eps (k_max X + F_max)`` (X the largest coordinate). Where c JF
+enters (k = c JF, k_geo = J - c JF) the error of JF goes through c: the bound
+times ``1 + max row sum |c|``. Measured errors, for scale: 3e-11 max|k| at
+N = 16, 6e-10 at N = 64 with h = 1.4e-7 (a small overlap); the bound is
+7e-10 and 2.7e-9 max|k| there (the rounding term dominates).
 """
 from functools import lru_cache
 
@@ -23,8 +32,7 @@ from granfail.stiffness import (NoContactsError, assemble, assemble_coo, configu
                                 contact_stiffness_matrix, dof_map, equilibrium_matrix, hyperstaticity,
                                 row_ownership)
 
-FD_TOL = 1e-6          # k and k_tot, relative to max|k|
-FD_TOL_GEO = 1e-5      # k_geo = k_tot - k on its own, relative to max|k_geo|
+EPS = np.finfo(float).eps
 
 
 @lru_cache(maxsize=None)
@@ -87,6 +95,18 @@ def fd_jacobians(state, law, h):
     return J, JF
 
 
+def fd_bound(state, law, h, kmax):
+    """Entrywise absolute error bound of :func:`fd_jacobians` at step h (module docstring)."""
+    d = np.linalg.norm(state.pos[state.contact_i] - state.pos[state.contact_j], axis=1)
+    branch = min(d.min() if d.size else np.inf, state.radius.min())
+    fmax = max(np.abs(state.contact_fn).max(initial=0.0), np.abs(state.contact_ft).max(initial=0.0),
+               np.abs(state.wall_contact_fn).max(initial=0.0))
+    X = max(np.abs(state.pos).max(), np.abs(state.wall_pos).max())
+    truncation = h ** 2 / 6 * 15 * (kmax / branch ** 2 + fmax / branch ** 3)
+    rounding = 2 * EPS * (kmax * X + fmax) / (2 * h)
+    return truncation + rounding
+
+
 def _fd_step(state, law):
     """Small against the smallest overlap, so that no contact force reaches its clip at 0."""
     X = np.linalg.norm(state.pos[state.contact_i] - state.pos[state.contact_j], axis=1)
@@ -106,18 +126,21 @@ def test_k_and_k_tot_match_finite_differences_of_the_dem(n, seed):
     dofs = dof_map(net, remove_rattlers=False)   # the full 3N+4 layout of incremental_forces
     assert np.array_equal(dofs.full_index, np.arange(3 * n + 4))
     k, kg = assemble_coo(net, law, dofs)
-    J, JF = fd_jacobians(state, law, _fd_step(state, law))
+    h = _fd_step(state, law)
+    J, JF = fd_jacobians(state, law, h)
     c = configuration_matrix(net, dofs).toarray()
     scale = np.abs(k).max()
-    err_k = np.abs(c @ JF - k.toarray()).max() / scale
-    err_tot = np.abs(J - (k + kg).toarray()).max() / scale
+    tol = fd_bound(state, law, h, scale)
+    tol_c = tol * (1 + np.abs(c).sum(axis=1).max())
+    err_k = np.abs(c @ JF - k.toarray()).max()
+    err_tot = np.abs(J - (k + kg).toarray()).max()
     geo_fd = J - c @ JF
-    err_geo = np.abs(geo_fd - kg.toarray()).max() / np.abs(kg).max()
-    assert err_k < FD_TOL, err_k
-    assert err_tot < FD_TOL, err_tot
-    assert err_geo < FD_TOL_GEO, err_geo
+    err_geo = np.abs(geo_fd - kg.toarray()).max()
+    assert err_k <= tol_c, (err_k, tol_c)
+    assert err_tot <= tol, (err_tot, tol)
+    assert err_geo <= tol_c, (err_geo, tol_c)
     # the geometric part is what the FD sees beyond k: without it the check fails
-    assert np.abs(J - k.toarray()).max() / scale > 100 * FD_TOL
+    assert np.abs(J - k.toarray()).max() > 100 * tol_c
     # and sliding makes k nonsymmetric
     assert np.abs((k - k.T)).max() > 1e-3 * scale
 
@@ -133,8 +156,9 @@ def test_k_tot_matches_fd_on_a_loaded_dem_state_with_its_own_sliding_contacts():
     net = contact_network(state)
     dofs = dof_map(net, remove_rattlers=False)
     k, kg = assemble_coo(net, law, dofs)
-    J, _ = fd_jacobians(state, law, _fd_step(state, law))
-    assert np.abs(J - (k + kg).toarray()).max() < FD_TOL * np.abs(k).max()
+    h = _fd_step(state, law)
+    J, _ = fd_jacobians(state, law, h)
+    assert np.abs(J - (k + kg).toarray()).max() <= fd_bound(state, law, h, np.abs(k).max())
 
 
 def test_k_is_c_ks_ct_and_sliding_blocks():
@@ -204,12 +228,14 @@ def test_rattlers_removed_with_their_contacts_matches_fd_without_them():
         setattr(s2, name, getattr(state, name)[keep])
     for name in ("wall_contact_grain", "wall_contact_wall", "wall_contact_status", "wall_contact_fn"):
         setattr(s2, name, getattr(state, name)[keepw])
-    J, _ = fd_jacobians(s2, law, _fd_step(s2, law))
+    h = _fd_step(s2, law)
+    J, _ = fd_jacobians(s2, law, h)
+    tol = fd_bound(s2, law, h, np.abs(k).max())
     Jr = J[np.ix_(dofs.full_index, dofs.full_index)]
-    assert np.abs(Jr - (k + kg).toarray()).max() < FD_TOL * np.abs(k).max()
+    assert np.abs(Jr - (k + kg).toarray()).max() <= tol
     # removed rows/columns carry nothing in the reduced network's full Jacobian
     removed = np.setdiff1d(np.arange(3 * state.n + 4), dofs.full_index)
-    assert np.abs(J[removed]).max() < FD_TOL * np.abs(k).max()
+    assert np.abs(J[removed]).max() <= tol
     assert r not in dofs.grains.tolist()
     full = np.arange(3 * state.n + 4, dtype=float)
     assert np.array_equal(dofs.expand(dofs.restrict(full))[dofs.full_index], full[dofs.full_index])

@@ -97,7 +97,7 @@ sigma_j denote the exact singular values.
 (B2) values: ``y = (u; v) / sqrt(2)`` has residual ``<= rho_i`` for the
      symmetric ``H = [[0, A], [A^T, 0]]`` (eigenvalues ``+-sigma_j``), so a
      singular value lies within ``rho_i`` of sigma_i. Outside the null/tiny
-     group ``u_i = A v_i / sigma_i``, so ``sigma_i = u_i^T A v_i`` is the
+     group (``sigma_i >= SMALL_RTOL sigma_max``) ``u_i = A v_i / sigma_i``, so ``sigma_i = u_i^T A v_i`` is the
      Rayleigh quotient of y and, by the Kato-Temple inequality,
      ``|sigma_i - sigma_j| <= rho_i^2 / delta_i`` with ``delta_i`` the
      distance from sigma_i to the other eigenvalues of H (at least
@@ -116,6 +116,11 @@ sigma_j denote the exact singular values.
 (B4) null dimension: the values counted as null are below
      ``null_rtol * sigma_max``; by (B2) each lies within ``rho_i`` of an
      exact singular value.
+(B5) orthonormality: the right vectors are orthonormal to rounding
+     (``~n eps``), and so are the left vectors within each group; between a
+     null/tiny left vector u_g and another one ``u_i = A v_i / sigma_i``,
+     ``|u_g^T u_i| = |(A^T u_g - sigma_g v_g)^T v_i| / sigma_i <= r2_g / sigma_i``
+     (v_g is orthogonal to v_i), plus rounding.
 What the methods achieve in practice (measured, not guaranteed):
 ``rho_i`` ~ 1e-16 ... 1e-13 sigma_max for ``lu_pinv`` and
 ``cross_sinvert``, ~1e-11 ... 1e-10 sigma_max for ``cyclic_sinvert``, on every
@@ -189,10 +194,12 @@ import numpy as np
 from ._petsc import SolverOptions
 
 __all__ = ["SpectrumError", "SpectrumResult", "smallest_singular_triplets", "dense_singular_triplets",
-           "METHODS", "DEFAULT_METHOD", "NULL_RTOL", "sigma_max_estimate"]
+           "METHODS", "DEFAULT_METHOD", "NULL_RTOL", "RESIDUAL_RTOL", "SMALL_RTOL", "sigma_max_estimate"]
 
 #: default relative null threshold: sigma < NULL_RTOL * sigma_max is null
 NULL_RTOL = 1e-10
+#: default residual check (B1 of the module docstring): both residuals <= RESIDUAL_RTOL * sigma_max
+RESIDUAL_RTOL = 1e-8
 DEFAULT_METHOD = "auto"
 _HINT = ("(run with -{p}eps_converged_reason -{p}eps_monitor, or -{p}svd_converged_reason for the svd_* "
          "methods, to see the iterations; -{p}eps_max_it / -{p}eps_tol / -{p}eps_ncv change the limits)")
@@ -289,7 +296,7 @@ METHODS: dict[str, Mapping[str, Any]] = {
                            "svd_cross_st_ksp_type": "preonly", "svd_cross_st_pc_type": "cholesky",
                            "svd_cross_st_pc_factor_mat_solver_type": "mumps"},
 }
-_KNOBS = {"method": None, "null_rtol": NULL_RTOL, "target_rtol": 1e-6, "residual_rtol": 1e-8,
+_KNOBS = {"method": None, "null_rtol": NULL_RTOL, "target_rtol": 1e-6, "residual_rtol": RESIDUAL_RTOL,
           "mumps_check": True, "mumps_null_rtol": 1e-8, "time_limit": 0.0, "power_its": 40}
 
 
@@ -619,8 +626,9 @@ def _random_block(n: int, p: int, seed: int) -> np.ndarray:
 
 
 #: singular values below this times sigma_max form the "null/tiny" group: their eigenvalues of the
-#: inverted operator are within a factor ~2 of the largest, 1/|tau| (tau = -(target_rtol sigma_max)^2)
-_SMALL_RTOL = 1e-6
+#: inverted operator are within a factor ~2 of the largest, 1/|tau| (tau = -(target_rtol sigma_max)^2);
+#: their left vectors come from A^T, the others' from A v / sigma (so only these are Rayleigh quotients, B2)
+SMALL_RTOL = 1e-6
 
 
 # --------------------------------------------------------------------------- the methods
@@ -677,7 +685,7 @@ def _cross_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
 
 def _small_subspace(A, eps, V: np.ndarray, smax: float, null_rtol: float, transpose: bool,
                     seed: int = 20090601) -> np.ndarray:
-    """Orthonormal basis of the *whole* null/tiny singular subspace (sigma < _SMALL_RTOL sigma_max).
+    """Orthonormal basis of the *whole* null/tiny singular subspace (sigma < SMALL_RTOL sigma_max).
 
     A Krylov method started from one vector finds a repeated eigenvalue one
     member at a time, through rounding errors, and may stop before it has all
@@ -693,7 +701,7 @@ def _small_subspace(A, eps, V: np.ndarray, smax: float, null_rtol: float, transp
     n = V.shape[0]
     s0, VV, _ = _rayleigh_ritz(A, V, transpose)
     d0 = _null_count(s0, smax, null_rtol)
-    Z = VV[:, s0 < _SMALL_RTOL * smax]
+    Z = VV[:, s0 < SMALL_RTOL * smax]
     p = max(4, V.shape[1] // 2)
     while True:
         p = min(p, n - Z.shape[1])
@@ -704,7 +712,7 @@ def _small_subspace(A, eps, V: np.ndarray, smax: float, null_rtol: float, transp
         sW, VW, _ = _rayleigh_ritz(A, W, transpose)
         d = _null_count(sW, smax, null_rtol)
         if d - d0 < p or W.shape[1] >= n:
-            return VW[:, sW < _SMALL_RTOL * smax]
+            return VW[:, sW < SMALL_RTOL * smax]
         p *= 2
         seed += 1
 
@@ -742,7 +750,7 @@ def _cyclic_sinvert(A, nsv, opts, knobs, smax, timer, want_left):
         with timer("block_right"):
             # one inverse-iteration step (null/tiny eigenvectors projected out) damps what the
             # stopping test leaves along the large eigenvalues of H, by |lambda_i - tau| / |lambda_j - tau|
-            small = np.abs(vals) < _SMALL_RTOL * smax
+            small = np.abs(vals) < SMALL_RTOL * smax
             Zh = _orthonormal(Y[:, small])
             Y = np.hstack([Zh, _inverse_steps(state["eps"], Y[:, ~small], 1, deflate=Zh)])
         state["Y"] = Y
@@ -1189,7 +1197,7 @@ def _smallest(A, nsv, comm, options_prefix, method, want_left, parameters, null_
         if sig.shape[0] < min(int(nsv), n):
             raise SpectrumError(f"{method}: only {sig.shape[0]} of {nsv} singular triplets were obtained "
                                 + _HINT.format(p=opts.prefix))
-        pair_tol = _SMALL_RTOL * smax
+        pair_tol = SMALL_RTOL * smax
         U = None
         if left is not None:
             U = P.copy()
