@@ -6,18 +6,44 @@ export SLEPC_DIR ?= /usr/lib/slepcdir/slepc3.18/x86_64-linux-gnu-real
 export OMPI_ALLOW_RUN_AS_ROOT=1
 export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
 
-.PHONY: setup demo test test-serial test-mpi bench clean
+.PHONY: setup demo test test-serial test-mpi test-blas test-slow bench clean
+
+# an MPI run that hangs (a rank waiting in a collective) must not hang make
+MPI_TIMEOUT := timeout 900
+# the spectrum-related tests, rerun under two OpenBLAS kernels: Prescott (SSE3, any x86-64 CPU) and the
+# widest one this CPU supports, so that a result that depends on the BLAS kernel fails here
+BLAS_TESTS  := -k "spectrum or svd or modes or stiffness"
+BLAS_WIDE   := $(shell if grep -qw avx512f /proc/cpuinfo 2>/dev/null; then echo SkylakeX; \
+                 elif grep -qw avx2 /proc/cpuinfo 2>/dev/null; then echo Haswell; \
+                 elif grep -qw avx /proc/cpuinfo 2>/dev/null; then echo Sandybridge; fi)
 
 setup:
 	@./setup.sh
 
 demo: setup
-	$(PY) -m granfail run --n 16 --seed 0 --out runs/demo
+	$(PY) -m granfail run --n 16 --seed 0 --out runs/demo --overwrite
 
-# serial suite, then the MPI tests under two ranks; either failing fails `make test`
-test: setup
+# serial suite (slow tests deselected, see pyproject.toml), the spectrum tests under two BLAS kernels,
+# then the MPI tests under two ranks; any of them failing fails `make test`
+test: test-serial test-blas test-mpi
+
+test-serial: setup
 	$(PY) -m pytest -q -p no:cacheprovider
-	$(MPIRUN) -n 2 $(PY) -m mpi4py -m pytest -q -p no:cacheprovider --color=no -m mpi tests
+
+test-mpi: setup
+	$(MPI_TIMEOUT) env $(MPIRUN) -n 2 $(PY) -m mpi4py -m pytest -q -p no:cacheprovider --color=no -m mpi tests
+
+test-blas: setup
+	OPENBLAS_CORETYPE=Prescott $(PY) -m pytest -q -p no:cacheprovider $(BLAS_TESTS)
+ifneq ($(BLAS_WIDE),)
+	OPENBLAS_CORETYPE=$(BLAS_WIDE) $(PY) -m pytest -q -p no:cacheprovider $(BLAS_TESTS)
+else
+	@echo "test-blas: no AVX on this CPU, only the Prescott kernels were tested"
+endif
+
+# the benchmark smoke tests and longer checks
+test-slow: setup
+	$(PY) -m pytest -q -p no:cacheprovider -m slow
 
 bench: setup
 	$(PY) -m granfail bench dem

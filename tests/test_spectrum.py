@@ -373,7 +373,7 @@ def test_bench_svd_small_run_and_bad_input(tmp_path, capsys):
 
     out = tmp_path / "svd.json"
     rc = main(["--n-list", "16", "--repeat", "1", "--methods", "dense,lu_pinv,cross_sinvert,svd_cross_sinvert0",
-               "--out", str(out), "--cache-dir", str(tmp_path / "cache"), "--no-chart"])
+               "--json", str(out), "--cache-dir", str(tmp_path / "cache")])
     assert rc == 0
     doc = json.loads(out.read_text())
     (size,) = doc["sizes"]
@@ -391,7 +391,7 @@ def test_bench_svd_small_run_and_bad_input(tmp_path, capsys):
     assert size["lu_time"] > 0 and size["assembly_time"] > 0
     assert "lu_pinv" in capsys.readouterr().out
     with pytest.raises(SystemExit):
-        main(["--n-list", "sixteen", "--out", str(tmp_path / "bad.json")])
+        main(["--n-list", "sixteen", "--json", str(tmp_path / "bad.json")])
     with pytest.raises(SystemExit):
-        main(["--methods", "nope", "--out", str(tmp_path / "bad.json")])
+        main(["--methods", "nope", "--json", str(tmp_path / "bad.json")])
     assert not (tmp_path / "bad.json").exists()
