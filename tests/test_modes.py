@@ -108,7 +108,7 @@ def test_square_lattice_rotation_mechanism_is_rotational():
     spins = rot[dofs.rotational()].reshape(4, 4)
     assert np.allclose(np.abs(spins), 0.25, rtol=0, atol=tol)
     assert np.all(spins[:, :-1] * spins[:, 1:] < 0) and np.all(spins[:-1, :] * spins[1:, :] < 0)
-    # the count of Eqs. 12-14 misses it, the numerical solution space does not (NOTES point 5)
+    # the count of Eqs. 12-14 misses it, the numerical solution space does not (convention C5 of the README)
     h = hyperstaticity(net, dofs, law)
     assert h["extra_mechanisms"] == 1
 

@@ -317,7 +317,7 @@ def test_hyperstaticity_count_equals_numeric_on_dem_packings(n, seed):
 
 def test_hyperstaticity_sees_a_frictionless_grain_as_an_extra_mechanism():
     # a grain whose contacts are all frictionless can spin against nothing: one
-    # more solution direction of Eq. 11 than the count predicts (NOTES point 5)
+    # more solution direction of Eq. 11 than the count predicts (convention C5 of the README)
     params, state = _prepared(16, 3)
     state = state.copy()
     net0 = contact_network(state)

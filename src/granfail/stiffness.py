@@ -17,7 +17,7 @@ force of the contact force ``F = (F_n, F_t)`` is
 
 so the two columns of c for the contact are ``c_n = (n, 0, -n, 0)`` and
 ``c_t = (t, -lam, -t, -lam)`` on ``(i_xy, i_r, j_xy, j_r)``. The rotational
-entries have the same sign for both grains (NOTES point 2). ``c^T u`` is
+entries have the same sign for both grains (convention C2 of the README). ``c^T u`` is
 then exactly what the DEM does to the springs: ``(c^T u)_n`` is the increase
 of the centre distance (the overlap decreases by it) and ``(c^T u)_t`` the
 increment of the tangential spring. For a grain-wall contact with inward
@@ -33,7 +33,7 @@ force follows the normal one, which makes k nonsymmetric) and
 ``k = -c dF/du = c K S c^T``.
 
 Geometric stiffness (Eq. 23, Appendix B, sign fixed by definition as in
-NOTES point 4). The total stiffness is ``k_tot = -d(c F)/du`` and
+convention C4 of the README). The total stiffness is ``k_tot = -d(c F)/du`` and
 ``k_geo = k_tot - k = -(dc/du) F``. Only grain-pair columns of c depend on
 the configuration, through ``X`` alone (rotations do not move c, walls have a
 constant normal). With ``dn = t (t . dX) / X``, ``dt = -n (t . dX) / X``
@@ -504,7 +504,7 @@ def hyperstaticity(net: ContactNetwork, dofs: DofMap | None = None, law=None,
     the null space of the equilibrium matrix ``c B`` (``B`` maps the E_c
     independent contact forces to F: ``(1, s mu)`` for a sliding contact),
     from a dense SVD with rank threshold ``rtol * sigma_max``. The two
-    differ by the mechanisms beyond the two translations (NOTES point 5):
+    differ by the mechanisms beyond the two translations (convention C5 of the README):
     ``extra_mechanisms = H_numeric - H``. ``law`` supplies mu (default: the
     paper's 0.25); above ``max_dense`` DOFs or forces the numerical part is
     skipped and reported as None.
