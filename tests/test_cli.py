@@ -209,3 +209,11 @@ def test_plot_the_series_and_the_packing(short_run, tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "outside the run" in _err(capsys, "plot", str(short_run), "--at", "31")
     assert "no run there" in _err(capsys, "plot", str(tmp_path / "nothing"))
+
+
+def test_the_readme_lists_the_current_defaults(capsys):
+    """The README's key table is the output of granfail config --defaults."""
+    import pathlib
+    readme = pathlib.Path(__file__).resolve().parents[1] / "README.md"
+    assert main(["config", "--defaults"]) == 0
+    assert capsys.readouterr().out.rstrip() in readme.read_text()
