@@ -19,7 +19,6 @@ line on stderr and exit with status 2; nothing is written.
 """
 from __future__ import annotations
 
-import math
 import os
 import sys
 import time
@@ -81,6 +80,7 @@ def _loading_rate(rf, params, t_loading: float) -> tuple[float, float]:
 
 def _select(rf, at: str):
     """(state, loading time of the snapshot, what was asked, (name, label))."""
+    from .recording import RunFileError
     if at == "trigger":
         tf = rf.failure_time
         if tf is None:
@@ -92,10 +92,10 @@ def _select(rf, at: str):
             t = float(at)
         except ValueError:
             raise AnalyzeError(f"--at {at!r}: expected a loading time (a number) or 'trigger'") from None
-        times = rf.snapshot_times()
-        if not math.isfinite(t) or t < times.min() - 1e-9 or t > times.max() + 1e-9:
-            raise AnalyzeError(f"--at {at}: outside the run, whose snapshots span loading times "
-                               f"{times.min():.6g} to {times.max():.6g}")
+        try:
+            rf.check_loading_time(t, at)
+        except RunFileError as e:
+            raise AnalyzeError(str(e)) from None
     name, t_snap, label = rf.snapshot_before(t)
     state = rf.snapshot(name)
     return state, t_snap, t, (name, label)

@@ -330,7 +330,6 @@ def cmd_plot(args) -> int:
 
 def _parse_time(text: str, rf) -> float:
     """A loading time inside the run ('failure' for the failure time)."""
-    import math
     if text in ("failure", "trigger"):
         if rf.failure_time is None:
             raise CLIError(f"--at {text}: the run has no detected failure")
@@ -339,11 +338,7 @@ def _parse_time(text: str, rf) -> float:
         t = float(text)
     except ValueError:
         raise CLIError(f"--at {text!r}: expected a loading time or 'failure'") from None
-    times = rf.snapshot_times()
-    if not math.isfinite(t) or t < times.min() - 1e-9 or t > times.max() + 1e-9:
-        raise CLIError(f"--at {text}: outside the run, whose snapshots span loading times "
-                       f"{times.min():.6g} to {times.max():.6g}")
-    return t
+    return rf.check_loading_time(t, text)
 
 
 def cmd_config(args) -> int:

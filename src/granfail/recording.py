@@ -115,6 +115,14 @@ def block_digest(columns: dict) -> str:
     return h.hexdigest()
 
 
+def write_block(f, name: str, columns: dict) -> None:
+    """A group of 1-D datasets (series or events) with its checksum."""
+    g = f.create_group(name)
+    for key, col in columns.items():
+        g.create_dataset(key, data=col)
+    g.attrs["sha256"] = block_digest(columns)
+
+
 def write_state(group, state: State, **attrs) -> None:
     for k in State.ARRAYS:
         group.create_dataset(k, data=getattr(state, k))
@@ -376,14 +384,8 @@ class RunWriter:
             f.attrs["format"] = "granfail-segment"
             f.attrs["index"] = k
             f.attrs["final"] = bool(final)
-            g = f.create_group("series")
-            for name, col in series.items():
-                g.create_dataset(name, data=col)
-            g.attrs["sha256"] = block_digest(series)
-            g = f.create_group("events")
-            for name, col in ev_cols.items():
-                g.create_dataset(name, data=col)
-            g.attrs["sha256"] = block_digest(ev_cols)
+            write_block(f, "series", series)
+            write_block(f, "events", ev_cols)
             g = f.create_group("snapshots")
             for name, st, label, t_start in snaps:
                 write_state(g.create_group(name), st, label=label, t_start=t_start)
@@ -475,14 +477,8 @@ def assemble(run_path: str) -> None:
             a[key] = json.dumps(v) if isinstance(v, (dict, list)) and key != "reference_box" else v
         a["reference_box"] = np.asarray(meta.get("reference_box", (np.nan, np.nan)), float)
         a["complete"] = True
-        g = f.create_group("series")
-        for name, col in series.items():
-            g.create_dataset(name, data=col)
-        g.attrs["sha256"] = block_digest(series)
-        g = f.create_group("events")
-        for name, col in ev_cols.items():
-            g.create_dataset(name, data=col)
-        g.attrs["sha256"] = block_digest(ev_cols)
+        write_block(f, "series", series)
+        write_block(f, "events", ev_cols)
         g = f.create_group("snapshots")
         for name, st, label in states:
             write_state(g.create_group(name), st, label=label, t_start=float(meta["t_start"]))

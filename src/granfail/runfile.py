@@ -204,6 +204,15 @@ class RunFile:
         with _open_h5(p) as f:
             return read_state(f["snapshots"][name], f"{p}: snapshot {name}")
 
+    def check_loading_time(self, t: float, asked: str) -> float:
+        """``t`` if it lies within the span of the run's snapshots, else a
+        RunFileError naming that span (``asked``: how the user wrote it)."""
+        times = self.snapshot_times()
+        if not math.isfinite(t) or t < times.min() - 1e-9 or t > times.max() + 1e-9:
+            raise RunFileError(f"--at {asked}: outside the run, whose snapshots span loading times "
+                               f"{times.min():.6g} to {times.max():.6g}")
+        return t
+
     def snapshot_before(self, t_loading: float):
         """(name, loading time, label) of the last snapshot at or before ``t_loading``, or None."""
         best = None
