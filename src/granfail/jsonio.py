@@ -5,7 +5,7 @@ import json
 import os
 import sys
 
-__all__ = ["JSONTargetError", "json_default", "write_json_atomic", "emit_json", "check_json_target"]
+__all__ = ["JSONTargetError", "json_default", "write_bytes_atomic", "write_json_atomic", "emit_json", "check_json_target"]
 
 
 class JSONTargetError(ValueError):
@@ -28,21 +28,39 @@ def json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def write_json_atomic(path: str, obj) -> None:
-    """Write JSON under a temporary name, sync, rename: whole or absent."""
+def write_bytes_atomic(path: str, data) -> None:
+    """Write ``data`` under a temporary name, fsync it, rename it into place
+    and fsync the folder: the file at ``path`` is whole or absent. Raises
+    ``OSError`` (the temporary file removed) when the write fails."""
     tmp = f"{path}.tmp{os.getpid()}"
     try:
-        with open(tmp, "w") as fh:
-            json.dump(obj, fh, indent=2, default=json_default)
-            fh.write("\n")
+        with open(tmp, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except OSError as e:
+    except OSError:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        raise
+    try:
+        fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_json_atomic(path: str, obj) -> None:
+    """Write JSON atomically (see :func:`write_bytes_atomic`)."""
+    text = json.dumps(obj, indent=2, default=json_default) + "\n"
+    try:
+        write_bytes_atomic(path, text.encode())
+    except OSError as e:
         raise JSONTargetError(f"{path}: could not write ({e.strerror})") from None
 
 

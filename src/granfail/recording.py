@@ -55,7 +55,7 @@ import numpy as np
 
 from .contacts import EventLog
 from .failure import DetectorState
-from .jsonio import write_json_atomic
+from .jsonio import write_bytes_atomic, write_json_atomic
 from .observables import SERIES
 from .params import SceneParams
 from .protocols import LoadCheckpoint
@@ -148,17 +148,6 @@ def read_state(group, where: str) -> State:
 
 # --------------------------------------------------------------------------- safe files
 
-def _fsync_dir(path: str) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def check_free_space(folder: str, nbytes: int, what: str) -> None:
     """Refuse to start a write that the disk cannot hold (HDF5 fails badly
     when it runs out of space in the middle of a write)."""
@@ -182,23 +171,10 @@ def write_h5_atomic(path: str, fill, nbytes: int, what: str) -> None:
     buf = io.BytesIO()
     with _h5py().File(buf, "w") as f:
         fill(f)
-    image = buf.getbuffer()
-    tmp = f"{path}.tmp{os.getpid()}"
     try:
-        with open(tmp, "wb") as fh:
-            fh.write(image)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        write_bytes_atomic(path, buf.getbuffer())
     except OSError as e:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
         raise RunFileError(f"{path}: could not write {what} ({e.strerror}); the run so far is kept") from None
-    finally:
-        del image
-    _fsync_dir(folder)
 
 
 # --------------------------------------------------------------------------- one writer per run
