@@ -1,0 +1,383 @@
+"""The trigger analysis of one finished run: :func:`analyse_run` -> :class:`TriggerReport`.
+
+Pipeline (Secs. IV-V; every threshold is a field of :class:`TriggerOptions`):
+
+1. **Replay.** From the last snapshot at or before ``t_failure -
+   fine_before`` the loading is replayed bit for bit (:mod:`.replay`) to
+   ``t_failure + fine_after``, sampling E_kin every ``fine_interval``.
+2. **Onset and trigger** (:mod:`.onset`): the run's coarse series before the
+   replayed window joined to the fine one; the trigger is the last status
+   change at or before the start of the rise, with its compound partners.
+3. **Probes** (:mod:`.probe`) just before and just after the trigger, at
+   ``t_trigger -+ table_offset`` (Table IV), every ``follow_interval``
+   through ``follow_time`` after it (the motion that follows), on a grid
+   through ``[t_trigger - series_before, t_trigger + series_after]`` for the
+   series of Figs. 3, 4, 6, 7, 9, 11, 15, and on the samples of the two fit
+   windows for the energy budget. Spectra only where the null-mode counts
+   are needed.
+4. **Classification** (:mod:`.classify`); for a trigger after which the
+   packing is still stable, the later status changes of the rise are
+   probed one by one until one brings a null mode or an instability.
+5. **Growth rate and budget** (:mod:`.energy`, :mod:`.budget`): total and
+   best fits of the fine E_kin, Eq. 28's contributions over each window.
+6. **Circuits** (Table III) of the network just before the trigger.
+
+Times in the report are loading times (``t - t_start``) unless named
+otherwise.
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..circuits import network_circuits
+from ..config import loading_protocol_from_dict
+from ..contacts import OPEN, STATUS_NAMES, STICKING, contact_network, is_sliding
+from ..protocols import loading_force
+from ..runfile import RunFile
+from ..stiffness import hyperstaticity
+from .budget import contributions
+from .classify import ClassifyCriterion, LaterChange, classify
+from .energy import best_fit, total_fit
+from .onset import OnsetCriterion, find_onset, trigger_events
+from .probe import DENSE_LIMIT, Probe, overlap_with, probe_state
+from .replay import Replay
+
+__all__ = ["TriggerOptions", "StatusChange", "TriggerReport", "analyse_run", "change_kind", "SUMMARY_KEYS"]
+
+
+@dataclass(frozen=True)
+class TriggerOptions:
+    """Every choice of the trigger analysis (module docstring for their roles).
+
+    Times are in time units of the run. ``fine_interval`` is rounded to a
+    whole number of steps. ``best_window`` is the number of fine samples of
+    the best fit (Sec. V G 1: 15). ``budget_points`` caps the probes per fit
+    window (evenly spread over its samples).
+    """
+
+    onset: OnsetCriterion = field(default_factory=OnsetCriterion)
+    rules: ClassifyCriterion = field(default_factory=ClassifyCriterion)
+    fine_interval: float = 0.002
+    fine_before: float = 4.0
+    fine_after: float = 2.0
+    follow_interval: float = 0.02
+    table_offset: float = 0.2
+    series_before: float = 1.0
+    series_after: float = 1.0
+    series_interval: float = 0.05
+    total_start_factor: float = 10.0
+    total_duration: float = 1.0
+    best_window: int = 15
+    budget_points: int = 30
+    dense_limit: int = DENSE_LIMIT
+
+    def __post_init__(self):
+        for k in ("fine_interval", "fine_before", "fine_after", "follow_interval", "table_offset",
+                  "series_interval", "total_duration"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{k}={v!r}: must be a finite number > 0")
+        for k in ("series_before", "series_after"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{k}={v!r}: must be a finite number >= 0")
+        for k, lo in (("best_window", 3), ("budget_points", 1), ("dense_limit", 0)):
+            v = getattr(self, k)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
+                raise ValueError(f"{k}={v!r}: must be an integer >= {lo}")
+
+
+def change_kind(old: int, new: int) -> str:
+    """Sec. V E's kinds of status change: ``closing`` (open -> touching),
+    ``opening`` (-> open), ``sliding`` (sticking -> sliding), ``sticking``
+    (sliding -> sticking), ``reversal`` (sliding the other way)."""
+    if old == OPEN:
+        return "closing"
+    if new == OPEN:
+        return "opening"
+    if old == STICKING and is_sliding(np.array([new]))[0]:
+        return "sliding"
+    if new == STICKING:
+        return "sticking"
+    return "reversal"
+
+
+@dataclass(frozen=True)
+class StatusChange:
+    """One contact status change: grains ``i`` and ``j`` (``j = -(w + 1)``
+    for wall ``w``), statuses by name, loading time ``t``, kernel ``step``."""
+
+    i: int
+    j: int
+    old: str
+    new: str
+    t: float
+    step: int
+    kind: str
+
+
+#: the top-level keys the trigger analysis adds to summary.json
+SUMMARY_KEYS = ("t_trigger", "R_trigger", "trigger_mechanism", "trigger_reason", "trigger_status_change",
+                "trigger_kind", "second_status_change", "second_mechanism", "beta_total_fit", "beta_best_fit",
+                "beta_theory", "energy_contributions", "H_initial", "H_before", "H_at", "H_after",
+                "null_modes_before", "null_modes_at", "null_modes_during", "circuits", "nf_dot_nv",
+                "trigger_analysis_time")
+
+
+@dataclass
+class TriggerReport:
+    """What :func:`analyse_run` finds (see the module docstring).
+
+    ``status`` is ``"ok"`` or why there is no trigger (``"no-failure"``,
+    ``"no-onset: ..."``, ``"no-trigger: ..."``); the mechanism is then
+    ``unclassified``. ``series`` holds the probe series around the trigger
+    (columns of :data:`Probe.SCALARS` plus ``t_rel = t - t_trigger``),
+    ``fine`` the replayed E_kin (``t``, ``ekin``), ``budget`` the probes of
+    the fit windows.
+    """
+
+    status: str
+    mechanism: str = "unclassified"
+    reason: str = ""
+    t_trigger: float = math.nan
+    R_trigger: float = math.nan
+    t_failure: float = math.nan
+    onset: dict = field(default_factory=dict)
+    changes: list = field(default_factory=list)
+    kind: str = ""
+    second_change: StatusChange | None = None
+    second_mechanism: str = ""
+    beta_total_fit: float = math.nan
+    beta_best_fit: float = math.nan
+    fits: dict = field(default_factory=dict)
+    energy: dict = field(default_factory=dict)
+    H_initial: float = math.nan
+    before: Probe | None = None
+    after: Probe | None = None
+    table: dict = field(default_factory=dict)      # probes at t_trigger - offset / + offset
+    circuits: dict = field(default_factory=dict)
+    max_overlap: float = math.nan
+    series: dict = field(default_factory=dict, repr=False)
+    fine: dict = field(default_factory=dict, repr=False)
+    budget: dict = field(default_factory=dict, repr=False)
+    wall_time: float = 0.0
+    replay_steps: int = 0
+
+    @property
+    def beta_theory(self) -> float:
+        c = self.energy.get("total_fit")
+        return c["beta_theory"] if c else math.nan
+
+    def summary(self) -> dict:
+        """The keys of :data:`SUMMARY_KEYS` (JSON-ready; NaN becomes None)."""
+        def num(x):
+            return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
+
+        def nm(p):
+            return None if p is None or p.null_nontrivial is None else int(p.null_nontrivial)
+        before, after = self.table.get("before"), self.table.get("during")
+        return {
+            "t_trigger": num(self.t_trigger), "R_trigger": num(self.R_trigger),
+            "trigger_mechanism": self.mechanism, "trigger_reason": self.reason,
+            "trigger_status_change": [{"i": c.i, "j": c.j, "old": c.old, "new": c.new, "t": c.t} for c in self.changes],
+            "trigger_kind": self.kind,
+            "second_status_change": None if self.second_change is None else asdict(self.second_change),
+            "second_mechanism": self.second_mechanism or None,
+            "beta_total_fit": num(self.beta_total_fit), "beta_best_fit": num(self.beta_best_fit),
+            "beta_theory": num(self.beta_theory),
+            "energy_contributions": {k: (None if v is None else {kk: num(vv) for kk, vv in v.items()})
+                                     for k, v in self.energy.items()} or None,
+            "H_initial": num(self.H_initial),
+            "H_before": num(before.H if before else math.nan), "H_at": num(self.after.H if self.after else math.nan),
+            "H_after": num(after.H if after else math.nan),
+            "null_modes_before": nm(before), "null_modes_at": nm(self.after), "null_modes_during": nm(after),
+            "circuits": {k: v for k, v in self.circuits.items() if k in ("3", "4", "5", "6", "7", "8", "9", ">9",
+                                                                          "even", "odd", "total")} or None,
+            "nf_dot_nv": num(self.before.nf_dot_nv if self.before else math.nan),
+            "trigger_analysis_time": self.wall_time,
+        }
+
+
+def _probe_series(probes: list, t_trigger: float) -> dict:
+    cols = {k: [] for k in Probe.SCALARS}
+    for p in probes:
+        for k in Probe.SCALARS:
+            v = getattr(p, k)
+            cols[k].append(math.nan if v is None else float(v))
+    out = {k: np.array(v) for k, v in cols.items()}
+    out["t_rel"] = out["time"] - t_trigger
+    return out
+
+
+def _log_rate(t, e, t0, t1) -> float:
+    """Mean log-rate of E_kin between t0 and t1 (linear interpolation of ln E)."""
+    if t1 <= t0:
+        return math.nan
+    le = np.log(np.maximum(e, 1e-300))
+    return float((np.interp(t1, t, le) - np.interp(t0, t, le)) / (t1 - t0))
+
+
+class _Analysis:
+    """One run's analysis; the steps of the module docstring as methods."""
+
+    def __init__(self, rf: RunFile, opts: TriggerOptions, comm=None, progress=None):
+        self.rf, self.o, self.comm, self.progress = rf, opts, comm, progress or (lambda msg: None)
+        self.params = rf.params
+        self.proto = loading_protocol_from_dict(rf.meta.get("loading", {}))
+        self.t_start = rf.t_start
+        self.dt = self.params.time_step
+
+    def probe(self, state, spectrum=False) -> Probe:
+        return probe_state(state, self.params, self.proto, self.t_start, spectrum=spectrum,
+                           dense_limit=self.o.dense_limit, comm=self.comm)
+
+    def change(self, ev, k) -> StatusChange:
+        return StatusChange(i=int(ev.i[k]), j=int(ev.j[k]), old=STATUS_NAMES[int(ev.old[k])],
+                            new=STATUS_NAMES[int(ev.new[k])], t=float(ev.time[k] - self.t_start),
+                            step=int(ev.step[k]), kind=change_kind(int(ev.old[k]), int(ev.new[k])))
+
+    def run(self) -> TriggerReport:
+        o, rf = self.o, self.rf
+        tf = rf.failure_time
+        if tf is None:
+            return TriggerReport(status="no-failure", reason="no failure detected in the run")
+        snap = rf.snapshot_before(tf - o.fine_before)
+        if snap is None:
+            snap = rf.snapshot_before(tf)
+        self.replay = rp = Replay(rf.snapshot(snap[0]), self.params, self.proto, self.t_start,
+                                  anchor_interval=0.25)
+        self.progress(f"replaying from loading time {snap[1]:.6g}")
+        every = max(1, int(round(o.fine_interval / self.dt)))
+        fs = rp.fine_series(tf - o.fine_before, tf + o.fine_after, every)
+        ser = rf.series
+        keep = ser["time"] < fs.time[0] - 1e-12
+        t = np.concatenate([ser["time"][keep], fs.time])
+        e = np.concatenate([ser["ekin"][keep], fs.ekin])
+        self.t, self.e = t, e
+        rep = TriggerReport(status="ok", t_failure=tf, fine={"t": fs.time, "ekin": fs.ekin})
+        onset = find_onset(t, e, o.onset, t_failure=tf)
+        rep.onset = {k: v for k, v in onset.to_dict().items() if k != "criterion"}
+        ev = rf.events
+        te = ev.time - self.t_start
+        trig = trigger_events(onset, te)
+        if not onset.ok or trig.status != "ok":
+            rep.status = f"no-onset: {onset.status}" if not onset.ok else f"no-trigger: {trig.status}"
+            rep.reason = rep.status
+            return rep
+        comp = list(trig.compound)
+        rep.changes = [self.change(ev, k) for k in comp]
+        rep.kind = "compound" if len(comp) > 1 else rep.changes[0].kind
+        rep.t_trigger = trig.t_trigger
+        rep.R_trigger = (loading_force(self.params, self.proto, trig.t_trigger) - self.params.f0) / self.params.f0
+        first_step = min(c.step for c in rep.changes)
+        last_step = max(c.step for c in rep.changes)
+        self.progress("probing the trigger")
+        rep.before = self.probe(rp.state_at(first_step - 1), spectrum=True)
+        after_state = rp.state_at(last_step)
+        rep.after = self.probe(after_state, spectrum=True)
+        tt = trig.t_trigger
+        s_m, s_p = rp.states_at([rp.step_of(tt - o.table_offset), rp.step_of(tt + o.table_offset)])
+        rep.table = {"before": self.probe(s_m, spectrum=True), "during": self.probe(s_p, spectrum=True)}
+        during, overlaps = self.follow(rep.after, last_step)
+        self.fit(rep)
+        m = classify(rep.before, rep.after, during, overlaps, [], exponential_rate=rep.beta_total_fit,
+                     criterion=o.rules)
+        if m.mechanism == "unclassified" and m.reason.startswith("stable after the trigger"):
+            later = self.later_changes(ev, te, comp, tt, onset.t_failure)
+            m = classify(rep.before, rep.after, during, overlaps, later, exponential_rate=rep.beta_total_fit,
+                         criterion=o.rules)
+        rep.mechanism, rep.reason, rep.max_overlap = m.mechanism, m.reason, m.max_overlap
+        if m.second_event >= 0:
+            rep.second_change, rep.second_mechanism = self.change(ev, m.second_event), m.second_mechanism
+        self.progress("energy budget and series")
+        self.budget(rep)
+        grid = np.arange(tt - o.series_before, tt + o.series_after + 1e-9, o.series_interval)
+        grid = grid[grid >= rp.loading_time(rp.start_step)]
+        rep.series = _probe_series([self.probe(s) for s in rp.states_at([rp.step_of(x) for x in grid])], tt)
+        before_state = rp.state_at(first_step - 1)
+        net = contact_network(before_state)
+        rep.circuits = network_circuits(net, rattlers=rp_rattlers(net)).to_dict()
+        start = rf.snapshot(rf.snapshot_names()[0])
+        rep.H_initial = float(hyperstaticity(contact_network(start), law=self.params.contact, max_dense=0)["H"])
+        rep.replay_steps = rp.steps_advanced
+        return rep
+
+    def follow(self, after: Probe, step: int, points: int | None = None):
+        """Probes of the motion through follow_time after ``step``, and their
+        overlaps with the nontrivial null modes of ``after``."""
+        o = self.o
+        n = points or max(1, int(round(o.rules.follow_time / o.follow_interval)))
+        steps = [step + max(1, int(round(k * o.rules.follow_time / n / self.dt))) for k in range(1, n + 1)]
+        states = self.replay.states_at(steps)
+        return [self.probe(s) for s in states], [overlap_with(after, s) for s in states]
+
+    def later_changes(self, ev, te, comp, t_trigger, t_failure) -> list:
+        """The status changes after the trigger up to failure, probed for the ambushed rule."""
+        o = self.o
+        idx = [k for k in np.nonzero((te > t_trigger) & (te <= t_failure))[0] if k not in comp]
+        idx = sorted(idx, key=lambda k: (int(ev.step[k]), k))[:o.rules.max_later_changes]
+        out = []
+        for k in idx:
+            step = int(ev.step[k])
+            before = self.probe(self.replay.state_at(step - 1), spectrum=True)
+            after = self.probe(self.replay.state_at(step), spectrum=True)
+            during, overlaps = self.follow(after, step, points=5)
+            out.append(LaterChange(event=int(k), before=before, after=after, during=during, overlaps=overlaps,
+                                   early_rate=_log_rate(self.t, self.e, t_trigger, float(te[k]))))
+        return out
+
+    def fit(self, rep: TriggerReport) -> None:
+        o = self.o
+        ft, fe = rep.fine["t"], rep.fine["ekin"]
+        for name, fn in (("total_fit", lambda: total_fit(ft, fe, rep.t_trigger, o.total_start_factor,
+                                                          o.total_duration)),
+                         ("best_fit", lambda: best_fit(ft, fe, rep.t_trigger, window=o.best_window,
+                                                       start_factor=o.total_start_factor,
+                                                       duration=o.total_duration))):
+            try:
+                g = fn()
+                rep.fits[name] = asdict(g)
+            except ValueError as err:
+                rep.fits[name] = {"error": str(err)}
+        rep.beta_total_fit = rep.fits["total_fit"].get("beta", math.nan)
+        rep.beta_best_fit = rep.fits["best_fit"].get("beta", math.nan)
+
+    def budget(self, rep: TriggerReport) -> None:
+        from .energy import GrowthFit
+        ft = rep.fine["t"]
+        for name in ("total_fit", "best_fit"):
+            f = rep.fits.get(name, {})
+            if "beta" not in f:
+                rep.energy[name] = None
+                continue
+            g = GrowthFit(**f)
+            sel = np.nonzero((ft >= g.t_from - 1e-12) & (ft <= g.t_to + 1e-12))[0]
+            if sel.size > self.o.budget_points:
+                sel = sel[np.linspace(0, sel.size - 1, self.o.budget_points).round().astype(int)]
+            steps = [self.replay.step_of(ft[k]) for k in sel]
+            probes = [self.probe(s) for s in self.replay.states_at(steps)]
+            c = contributions(probes, g)
+            rep.energy[name] = None if c is None else c.to_dict()
+            rep.budget[name] = _probe_series(probes, rep.t_trigger)
+
+
+def rp_rattlers(net):
+    from ..contacts import find_rattlers
+    return find_rattlers(net.n, net.i, net.j, net.wall_grain)
+
+
+def analyse_run(path, options: TriggerOptions = TriggerOptions(), comm=None, progress=None) -> TriggerReport:
+    """The trigger analysis (module docstring) of the finished run at ``path``
+    (a run folder or its run.h5). ``progress``, if given, receives short
+    messages as the steps start."""
+    t0 = _time.perf_counter()
+    with RunFile(str(path)) as rf:
+        if not rf.finished:
+            raise ValueError(f"{path}: the run is not finished (granfail resume continues it)")
+        rep = _Analysis(rf, options, comm=comm, progress=progress).run()
+    rep.wall_time = _time.perf_counter() - t0
+    return rep

@@ -1,0 +1,202 @@
+"""Which mechanism a trigger sets off (Sec. V E, Fig. 18), from probes around it.
+
+The rules work on :class:`~granfail.trigger.probe.Probe` objects only, so
+they can be checked on constructed cases without a simulation:
+
+``before``   the state just before the (first) status change of the trigger;
+``after``    the state just after its (last) change;
+``during``   states through the first ``follow_time`` after the trigger, with
+             the overlap of their DEM velocity with the nontrivial null modes
+             of ``after`` (``overlaps``, Fig. 13);
+``later``    for each later status change during the rise (before failure),
+             the probe just after it and the overlaps of the motion that
+             follows with its new null modes.
+
+Rules, in this order (every threshold is a field of :class:`ClassifyCriterion`):
+
+1. **null_mode** (Sec. V B): the trigger raises the number of nontrivial
+   null modes of k (``after.null_nontrivial > before.null_nontrivial``) and
+   the motion follows the new modes: the largest overlap during
+   ``follow_time`` reaches ``overlap_min``.
+2. **instability** (Sec. V A, Eqs. 20, 24): just after the trigger
+   ``v_th k v_th < 0``, or ``v_th k v_th > 0`` but ``v_th k_tot v_th < 0``
+   (the geometric stiffness outweighs the mechanical one), and the DEM's
+   motion follows: in at least ``follow_fraction`` of the ``during`` probes
+   the corresponding form of the actual velocity (``vkv``, resp.
+   ``v k_tot v``) is negative.
+3. **ambushed** (Sec. V C, Fig. 15): the packing is still stable just after
+   the trigger (both forms positive, no new nontrivial null mode), the
+   kinetic energy starts its rise slower than exponentially (its log-rate
+   from the trigger to the second change is below ``slow_rise_factor``
+   times the rate of the exponential phase), and a later change during the
+   rise satisfies rule 1 or 2; that change is reported as the second event.
+4. otherwise **unclassified**, with the reason.
+
+Where a rule cannot be evaluated (a probe without contacts, no spectrum) it
+does not fire; the reason lists what was missing.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .probe import Probe
+
+__all__ = ["MECHANISMS", "ClassifyCriterion", "LaterChange", "Classification", "classify"]
+
+MECHANISMS = ("instability", "null_mode", "ambushed", "unclassified")
+
+
+@dataclass(frozen=True)
+class ClassifyCriterion:
+    """Thresholds of the classification rules (module docstring)."""
+
+    follow_time: float = 0.2
+    overlap_min: float = 0.9
+    follow_fraction: float = 0.5
+    slow_rise_factor: float = 0.5
+    max_later_changes: int = 40
+
+    def __post_init__(self):
+        for k in ("follow_time", "slow_rise_factor"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{k}={v!r}: must be a finite number > 0")
+        for k in ("overlap_min", "follow_fraction"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and 0 < v <= 1):
+                raise ValueError(f"{k}={v!r}: must be in (0, 1]")
+        if not (isinstance(self.max_later_changes, int) and self.max_later_changes >= 0):
+            raise ValueError(f"max_later_changes={self.max_later_changes!r}: must be an integer >= 0")
+
+
+@dataclass
+class LaterChange:
+    """A status change during the rise, as the ambushed rule examines it:
+    the probe just before and just after it, and the overlaps of the motion
+    in the ``follow_time`` after it with the new nontrivial null modes.
+    ``during`` are the probes of that motion (for the instability rule);
+    ``early_rate`` the log-rate of E_kin (per time unit) from the trigger to
+    this change."""
+
+    event: int
+    before: Probe
+    after: Probe
+    during: list = field(default_factory=list)
+    overlaps: list = field(default_factory=list)
+    early_rate: float = math.nan
+
+
+@dataclass
+class Classification:
+    """Outcome of :func:`classify`: ``mechanism`` is one of
+    :data:`MECHANISMS`; ``reason`` says which rule decided (or why none did);
+    ``second_event`` is the index of the later change of an ambushed
+    transition (-1 otherwise) and ``second_mechanism`` what it brought."""
+
+    mechanism: str
+    reason: str
+    second_event: int = -1
+    second_mechanism: str = ""
+    max_overlap: float = math.nan
+    new_null_modes: int = 0
+    early_rate: float = math.nan
+    exponential_rate: float = math.nan
+
+
+def _finite(x) -> bool:
+    return x is not None and isinstance(x, (int, float, np.floating)) and math.isfinite(x)
+
+
+def _null_mode_rule(before: Probe, after: Probe, overlaps, c: ClassifyCriterion):
+    """(fires, new modes, max overlap, why not)"""
+    if after.null_nontrivial is None or before.null_nontrivial is None:
+        return False, 0, math.nan, "no spectrum at the trigger"
+    new = after.null_nontrivial - before.null_nontrivial
+    ov = [o for o in overlaps if _finite(o)]
+    best = max(ov) if ov else math.nan
+    if new <= 0:
+        return False, new, best, f"no new nontrivial null mode ({before.null_nontrivial} -> {after.null_nontrivial})"
+    if not ov or best < c.overlap_min:
+        return False, new, best, (f"{new} new nontrivial null mode(s), but the motion does not follow them "
+                                  f"(largest overlap {best:.3g} < {c.overlap_min:g})")
+    return True, new, best, ""
+
+
+def _instability_rule(after: Probe, during, c: ClassifyCriterion):
+    """(fires, why / what) for rule 2."""
+    k, kt = after.vthkvth_over_vthvth, after.vthktotvth_over_vthvth
+    if not _finite(k):
+        return False, "v_th k v_th undefined just after the trigger"
+    if k < 0:
+        form, label = "vkv_over_vv", "v_th k v_th < 0"
+    elif _finite(kt) and kt < 0:
+        form, label = "vktotv_over_vv", "v_th k v_th > 0 but v_th k_tot v_th < 0 (geometric stiffness)"
+    else:
+        return False, "stable just after the trigger (v_th k v_th > 0 and v_th k_tot v_th > 0)"
+    vals = [getattr(p, form) for p in during if p.ok and _finite(getattr(p, form))]
+    if not vals:
+        return False, f"{label}, but no probe of the motion after it"
+    frac = float(np.mean(np.array(vals) < 0))
+    if frac < c.follow_fraction:
+        return False, f"{label}, but the motion does not follow ({frac:.0%} of the probes negative)"
+    return True, f"{label}; the motion follows ({frac:.0%} of the probes negative)"
+
+
+def _unstable(before: Probe, after: Probe, during, overlaps, c):
+    """Rule 1, else rule 2: (mechanism or '', reason, new, best overlap)."""
+    nm, new, best, why_nm = _null_mode_rule(before, after, overlaps, c)
+    if nm:
+        return "null_mode", f"{new} new nontrivial null mode(s), the motion follows (overlap {best:.3f})", new, best
+    ins, why_ins = _instability_rule(after, during, c)
+    if ins:
+        return "instability", why_ins, new, best
+    return "", f"{why_nm}; {why_ins}", new, best
+
+
+def classify(before: Probe, after: Probe, during: list, overlaps: list, later: list,
+             exponential_rate: float = math.nan,
+             criterion: ClassifyCriterion = ClassifyCriterion()) -> Classification:
+    """Apply the rules of the module docstring.
+
+    ``exponential_rate``: beta of the exponential phase (the total fit);
+    ``later``: :class:`LaterChange` objects in time order.
+    """
+    c = criterion
+    if not (before.ok and after.ok):
+        bad = before if not before.ok else after
+        return Classification("unclassified", f"cannot analyse the state {'before' if bad is before else 'after'} "
+                              f"the trigger: {bad.why}")
+    mech, why, new, best = _unstable(before, after, during, overlaps, c)
+    out = Classification(mech or "unclassified", why, max_overlap=best, new_null_modes=new,
+                         exponential_rate=exponential_rate)
+    if mech:
+        return out
+    stable = (_finite(after.vthkvth_over_vthvth) and after.vthkvth_over_vthvth > 0
+              and (not _finite(after.vthktotvth_over_vthvth) or after.vthktotvth_over_vthvth > 0) and new <= 0)
+    if not stable:
+        out.reason = f"neither rule decides: {why}"
+        return out
+    for lc in later:
+        m2, why2, _, _ = _unstable(lc.before, lc.after, lc.during, lc.overlaps, c)
+        if not m2:
+            continue
+        early_rate = lc.early_rate
+        out.early_rate = early_rate
+        if not (_finite(early_rate) and _finite(exponential_rate) and exponential_rate > 0):
+            out.reason = (f"stable after the trigger; a later change brings {m2}, but the early rise rate "
+                          "could not be measured")
+            return out
+        if early_rate >= c.slow_rise_factor * exponential_rate:
+            out.reason = (f"stable after the trigger; a later change brings {m2}, but the rise is not slower "
+                          f"than exponential at first (rate {early_rate:.3g} vs {exponential_rate:.3g})")
+            return out
+        return Classification("ambushed", f"stable after the trigger, slow first rise (rate {early_rate:.3g} vs "
+                              f"{exponential_rate:.3g}); the later change brings {m2}: {why2}",
+                              second_event=lc.event, second_mechanism=m2, max_overlap=best, new_null_modes=new,
+                              early_rate=early_rate, exponential_rate=exponential_rate)
+    out.reason = (f"stable after the trigger and none of the {len(later)} later change(s) examined brings a null "
+                  "mode or an instability")
+    return out

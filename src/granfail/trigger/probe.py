@@ -1,0 +1,239 @@
+"""Everything the trigger analysis measures on one state: a :class:`Probe`.
+
+A probe assembles k and k_geo (Eqs. 16, 23) on the state's force network
+(rattlers removed, walls included), computes v_th (Eq. 19) and the
+stability measures of Secs. III E and IV (vkv/vv, v k_tot v/vv,
+v_th k v_th / v_th v_th, k_micro, k_macro, Delta), the hyperstaticity
+(Eqs. 12-14), and the four terms of Eq. 28 for the energy budget. With
+``spectrum=True`` it also finds the null space of k and splits it into
+trivial, rotational and nontrivial modes (Sec. V B); the nontrivial basis
+is kept, expanded to the full ``3 N + 4`` coordinates, so that velocities
+of later states can be compared with it (Fig. 13).
+
+Velocities are the DEM's own (``v_x, v_y, r omega`` per grain, then the
+wall velocities), restricted to the DOFs of k.
+
+Small systems (at most ``dense_limit`` DOFs) use LAPACK: the SVD of a
+200 x 200 matrix costs less than assembling it in PETSc. Larger ones use
+PETSc/SLEPc (:func:`granfail.spectrum.smallest_singular_triplets`, options
+under ``-granfail_trigger_svd_``, and the bordered pseudoinverse of
+:func:`granfail.modes.pinv_velocities`, options under ``-granfail_pinv_``).
+
+Eq. 28 with the project's signs (convention: ``k_tot = k + k_geo`` is
+``-d(cF)/du``, so ``c_dot F = -k_geo v``)::
+
+    d2 E_kin/dt2 = (m v_dot) m^-1 (m v_dot) + v . f_ext_dot - v k v - v k_geo v
+                   [imbalance]               [load]          [vkv]   [geometric]
+
+``m v_dot`` is the total force of the state's last force evaluation (the
+kernel's, dashpots included: it is the force imbalance that accelerates the
+grains); the equation itself neglects damping, as the paper does.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..contacts import OPEN, contact_network, is_sliding
+from ..modes import classify_null_modes, load_rate_vector, stability_measures, velocity_vector
+from ..params import SceneParams
+from ..protocols import LoadingProtocol
+from ..scene import State
+from ..stiffness import NoContactsError, Stiffness, assemble, assemble_coo, dof_map, hyperstaticity
+
+__all__ = ["Probe", "probe_state", "DENSE_LIMIT", "load_rate_at", "overlap_with", "full_velocity"]
+
+#: DOFs up to which a probe uses LAPACK instead of PETSc/SLEPc
+DENSE_LIMIT = 1200
+
+
+@dataclass
+class Probe:
+    """The measures of one state (times are loading times).
+
+    ``ok`` is False when the state has nothing to analyse (no force-bearing
+    contact, or a loaded wall without contact); ``why`` says which, and the
+    measures are NaN. ``null_nontrivial``/``null_total`` are None unless
+    the probe computed the spectrum; ``nontrivial_full`` is then the
+    orthonormal nontrivial null basis in full coordinates.
+    """
+
+    time: float
+    step: int
+    ok: bool = True
+    why: str = ""
+    n_dofs: int = 0
+    n_rattlers: int = 0
+    n_contacts: int = 0
+    n_sliding: int = 0
+    sliding_fraction: float = math.nan
+    H: float = math.nan
+    H_numeric: float = math.nan
+    ekin: float = math.nan            # all grains (Eq. 25), as the series
+    ekin_dofs: float = math.nan       # v m v / 2 on the DOFs of k (rattlers out, walls in)
+    vv: float = math.nan
+    vkv_over_vv: float = math.nan
+    vktotv_over_vv: float = math.nan
+    vthkvth_over_vthvth: float = math.nan
+    vthktotvth_over_vthvth: float = math.nan
+    k_micro: float = math.nan
+    k_macro: float = math.nan
+    delta: float = math.nan
+    nf_dot_nv: float = math.nan
+    imbalance: float = math.nan       # Eq. 28, first term
+    load: float = math.nan            # v . f_ext_dot
+    vkv: float = math.nan             # enters Eq. 28 as -vkv
+    geometric: float = math.nan       # v c_dot F = -v k_geo v
+    null_total: int | None = None
+    null_nontrivial: int | None = None
+    sigma_min: float = math.nan
+    nontrivial_full: np.ndarray | None = field(default=None, repr=False)
+    dof_index: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def eq28(self) -> float:
+        """The right-hand side of Eq. 28."""
+        return self.imbalance + self.load - self.vkv + self.geometric
+
+    SCALARS = ("time", "step", "n_dofs", "n_rattlers", "n_contacts", "n_sliding", "sliding_fraction", "H",
+               "H_numeric", "ekin", "ekin_dofs", "vkv_over_vv", "vktotv_over_vv", "vthkvth_over_vthvth",
+               "vthktotvth_over_vthvth", "k_micro", "k_macro", "delta", "nf_dot_nv", "imbalance", "load", "vkv",
+               "geometric", "null_total", "null_nontrivial", "sigma_min")
+
+
+def load_rate_at(params: SceneParams, protocol: LoadingProtocol, t_loading: float) -> float:
+    """d f / dt of the vertical walls at loading time ``t_loading`` (Eq. 6 with its parabolic start)."""
+    eps = protocol.loading_rate(params)
+    ts = protocol.smooth_time
+    if t_loading <= 0:
+        return 0.0
+    return eps * min(1.0, t_loading / ts) if ts > 0 else eps
+
+
+def _force_imbalance(state: State, dofs) -> tuple[float, np.ndarray]:
+    """(m v_dot) m^-1 (m v_dot) on the DOFs of k, from the last force
+    evaluation, and the masses of those DOFs (m, m, I / r^2 per grain)."""
+    n = state.n
+    f = np.empty(3 * n + 4)
+    m = np.empty(3 * n + 4)
+    g, gm = f[:3 * n].reshape(n, 3), m[:3 * n].reshape(n, 3)
+    g[:, :2] = state.force
+    g[:, 2] = state.torque / state.radius          # the DOF is r theta: force conjugate tau / r
+    gm[:, 0] = gm[:, 1] = state.mass
+    gm[:, 2] = state.inertia / (state.radius * state.radius)
+    f[3 * n:] = state.wall_force
+    m[3 * n:] = state.wall_mass
+    fr, mr = dofs.restrict(f), dofs.restrict(m)
+    return float(np.sum(fr * fr / mr)), mr
+
+
+def _dense_spectrum(k_csr, net, dofs, null_rtol):
+    from ..spectrum import dense_singular_triplets
+    res = dense_singular_triplets(k_csr.toarray(), nsv=1, null_rtol=null_rtol)
+    modes = classify_null_modes(res.right[:, :res.null_dim], net, dofs)
+    return res, modes
+
+
+def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_start: float,
+                spectrum: bool = False, dense_limit: int = DENSE_LIMIT, comm=None) -> Probe:
+    """Measure ``state`` (see the module docstring); never modifies it."""
+    from ..spectrum import NULL_RTOL
+    t = float(state.time - t_start)
+    pr = Probe(time=t, step=int(state.step), ekin=state.kinetic_energy())
+    net = contact_network(state)
+    dofs = dof_map(net)
+    closed = state.contact_status != OPEN
+    pr.n_contacts = int(np.count_nonzero(closed))
+    pr.n_sliding = int(np.count_nonzero(is_sliding(state.contact_status[closed])))
+    pr.sliding_fraction = pr.n_sliding / pr.n_contacts if pr.n_contacts else math.nan
+    pr.n_rattlers = dofs.n_rattlers
+    pr.n_dofs = dofs.size
+    if dofs.n_contacts == 0 or dofs.n_grains == 0:
+        pr.ok, pr.why = False, "no force-bearing contact"
+        return pr
+    if not (dofs.wall_slot[[2, 3]] >= 0).all():
+        pr.ok, pr.why = False, "a loaded wall (bottom or top) has no contact"
+        return pr
+    law = params.contact
+    # the measures and v_th use the full rate (they scale with it); the load
+    # term of Eq. 28 the rate at this time
+    eps = protocol.loading_rate(params)
+    fdot = load_rate_vector(dofs, eps)
+    dense = dofs.size <= dense_limit
+    h = hyperstaticity(net, dofs, law, max_dense=dense_limit if dense else 0)
+    pr.H = float(h["H"])
+    pr.H_numeric = float(h["H_numeric"]) if h["H_numeric"] is not None else math.nan
+    v = velocity_vector(state, dofs)
+    pr.vv = float(v @ v)
+    pr.imbalance, mass = _force_imbalance(state, dofs)
+    pr.ekin_dofs = 0.5 * float(np.sum(mass * v * v))
+    pr.load = float(v @ load_rate_vector(dofs, load_rate_at(params, protocol, t)))
+    if dense:
+        k, kg = assemble_coo(net, law, dofs)
+        stf = Stiffness(k=None, k_geo=None, dofs=dofs, k_csr=k, k_geo_csr=kg)
+        res, modes = _dense_spectrum(k, net, dofs, NULL_RTOL)
+        vth = np.linalg.pinv(k.toarray(), rcond=NULL_RTOL) @ fdot
+    else:
+        try:
+            stf = assemble(net, law, comm=comm)
+        except NoContactsError as e:  # pragma: no cover - excluded above
+            pr.ok, pr.why = False, str(e)
+            return pr
+        from ..modes import pinv_velocities
+        from ..spectrum import smallest_singular_triplets
+        try:
+            res = smallest_singular_triplets(stf.k, nsv=10, comm=comm, options_prefix="granfail_trigger_svd_")
+            modes = classify_null_modes(res.right[:, :res.null_dim], net, dofs)
+            Z = res.right[:, :res.null_dim]
+            Y = res.left[:, :res.null_dim] if res.left is not None else None
+            vth = pinv_velocities(stf, fdot, null_vectors=Z, left_null_vectors=Y, comm=comm).v
+        finally:
+            stf.destroy()
+    m = stability_measures(stf, state, eps, v_th=vth, nontrivial=None)
+    pr.vkv = float(m["vkv"])
+    pr.vkv_over_vv = float(m["vkv_over_vv"])
+    pr.vktotv_over_vv = float(m.get("vktotv_over_vv", math.nan))
+    pr.geometric = -float(m.get("vkgeov", math.nan))
+    pr.vthkvth_over_vthvth = float(m.get("vthkvth_over_vthvth", math.nan))
+    pr.vthktotvth_over_vthvth = float(m.get("vthktotvth_over_vthvth", math.nan))
+    pr.k_micro = float(m["k_micro"])
+    pr.k_macro = float(m["k_macro"])
+    pr.delta = float(m["delta"])
+    pr.nf_dot_nv = float(m.get("nf_dot_nv", math.nan))
+    pr.sigma_min = float(res.values[0]) if res.values.size else math.nan
+    if spectrum:
+        c = modes.counts
+        pr.null_total, pr.null_nontrivial = int(c["total"]), int(c["nontrivial"])
+        pr.nontrivial_full = dofs.expand(modes.nontrivial)
+        pr.dof_index = dofs.full_index.copy()
+    return pr
+
+
+def full_velocity(state: State) -> np.ndarray:
+    """(v_x, v_y, r omega) per grain, then the wall velocities: 3 N + 4 entries."""
+    n = state.n
+    v = np.empty(3 * n + 4)
+    g = v[:3 * n].reshape(n, 3)
+    g[:, :2] = state.vel
+    g[:, 2] = state.radius * state.omega
+    v[3 * n:] = state.wall_vel
+    return v
+
+
+def overlap_with(reference: Probe, state: State) -> float:
+    """``|P v| / |v|``: the fraction of ``state``'s velocity, on the DOFs of
+    the ``reference`` probe's matrix, that lies in the span of its nontrivial
+    null modes (Fig. 13's ``v . v0 / |v| |v0|`` when the span is one
+    vector). NaN without a spectrum, without nontrivial modes, or at rest."""
+    basis = reference.nontrivial_full
+    if basis is None or basis.shape[1] == 0:
+        return math.nan
+    v = np.zeros(basis.shape[0])
+    idx = reference.dof_index
+    v[idx] = full_velocity(state)[idx]
+    nv = float(np.linalg.norm(v))
+    if nv == 0:
+        return math.nan
+    return float(np.linalg.norm(basis.T @ v)) / nv
