@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from granfail.contacts import FRICTIONLESS, OPEN, STICKING
-from granfail.params import SceneParams
+from granfail.params import ParameterError, SceneParams
 from granfail.protocols import LoadingProtocol, PreparationProtocol, load, prepare
 from granfail.recording import RunWriter, load_state, save_state
 from granfail.runfile import RunFile
@@ -120,7 +120,8 @@ def test_tiled_packing_relaxes_to_equilibrium(prepared16):
     assert tiled.contact_i.size == 4 * state.contact_i.size
     assert np.all(tiled.contact_i < tiled.contact_j)
     p64 = p.replace(n=64)
-    relaxed, rep = prepare(p64, PreparationProtocol(compress_time=3.0, settle_time=5.0), state=tiled)
+    relaxed, rep = prepare(p64, PreparationProtocol(compress_time=3.0, settle_time=5.0, settle_damping_rate=1.0),
+                           state=tiled)  # a quick relaxation, not the paper's gentle settling
     assert rep.ke_after_settling < 1e-8
     assert np.abs(relaxed.wall_force).max() < 1e-5 * p64.f0
     lo = relaxed.wall_pos[[LEFT, BOTTOM]]
@@ -150,3 +151,46 @@ def test_loading_on_past_failure_keeps_one_set_of_pre_failure_snapshots():
     labels = [lab for lab, _, _ in res.snapshots]
     assert 1 <= labels.count("pre_failure") <= 3
     assert res.series["time"][-1] == pytest.approx(400.0, abs=0.1)
+
+
+@pytest.mark.parametrize("key", ["compress_damping_rate", "settle_damping_rate", "damping_rate"])
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), True, "1"])
+def test_damping_rates_are_validated(key, bad):
+    with pytest.raises(ParameterError) as e:
+        PreparationProtocol(**{key: bad})
+    assert str(e.value).startswith(f"{key}={bad!r}:") and "\n" not in str(e.value)
+
+
+def test_stage_rates_and_the_shared_override():
+    assert PreparationProtocol(compress_damping_rate=0.5, settle_damping_rate=0.1).stage_rates() == (0.5, 0.1)
+    assert PreparationProtocol(compress_damping_rate=0.5, damping_rate=2.0).stage_rates() == (2.0, 2.0)
+    assert PreparationProtocol(compress_damping_rate=0.0, settle_damping_rate=0.0).stage_rates() == (0.0, 0.0)
+
+
+def _momentum(state):
+    """Total momentum of grains and walls (x: left and right walls, y: bottom and top)."""
+    m = state.mass @ state.vel
+    w = state.wall_mass * state.wall_vel
+    return m + np.array([w[LEFT] + w[RIGHT], w[BOTTOM] + w[TOP]])
+
+
+def test_each_stage_uses_its_own_damping_rate():
+    """Stage 1 damps only the centre-of-mass motion: without it the total
+    momentum (grains and walls; the contact forces and the opposite wall
+    forces cancel in pairs) is conserved, with it the momentum decays at
+    least like exp(-c1 t M / (M + 2 m_wall)). Stage 2 damps every grain: a
+    larger rate leaves less kinetic energy, and it does not change stage 1."""
+    p = SceneParams(n=16, seed=3)
+    from granfail.scene import initial_state
+    p0 = _momentum(initial_state(p))
+    free, _ = prepare(p, PreparationProtocol(compress_damping_rate=0.0, settle_time=0.0))
+    np.testing.assert_allclose(_momentum(free), p0, rtol=1e-9, atol=1e-12 * np.abs(p0).max())
+    c1, t1 = 0.5, 10.0
+    damped, _ = prepare(p, PreparationProtocol(compress_damping_rate=c1, compress_time=t1, settle_time=0.0))
+    m = p.density * np.pi * np.sum(initial_state(p).radius ** 2)
+    bound = np.exp(-c1 * t1 * m / (m + 2 * p.wall_mass))
+    assert np.linalg.norm(_momentum(damped)) <= bound * np.linalg.norm(p0)
+    _, weak2 = prepare(p, PreparationProtocol(settle_damping_rate=0.05))
+    _, strong2 = prepare(p, PreparationProtocol(settle_damping_rate=1.0))
+    assert weak2.ke_after_compression == strong2.ke_after_compression
+    assert strong2.ke_after_settling < weak2.ke_after_settling

@@ -42,6 +42,7 @@ HELP = {
         "dt": "time step; none: the contact time of the lightest pair / dt_safety",
         "dt_safety": "time steps per binary contact time when dt is none",
         "skin": "neighbour-list skin; none: 0.1 r_min",
+        "placement": "initial positions: random (uniform, non-overlapping) or grid (jittered square grid)",
         "kn": "normal spring stiffness (Eq. 1)", "kt": "tangential spring stiffness (Eq. 3)",
         "gamma_n": "normal dashpot coefficient", "gamma_t": "tangential dashpot coefficient",
         "mu": "Coulomb friction coefficient (Eq. 5); walls are frictionless",
@@ -50,7 +51,9 @@ HELP = {
     "preparation": {
         "compress_time": "stage 1: walls pushed with f0, centre-of-mass motion damped (Sec. II D)",
         "settle_time": "stage 2: every grain's motion damped",
-        "damping_rate": "rate c of the damping force -c m v of both stages (not given by the paper)",
+        "compress_damping_rate": "stage 1: rate c1 of the centre-of-mass damping -c1 m V (not given by the paper)",
+        "settle_damping_rate": "stage 2: rate c2 of the grain damping -c2 m v (not given by the paper)",
+        "damping_rate": "one rate for both stages instead of c1 and c2; none: use c1 and c2",
         "record_events": "record the status changes of the preparation too",
         "jam_tolerance": "stage 1 is extended while the box area shrinks by more than this per time unit",
         "max_compress_time": "longest stage 1; none: compress_time * max(1, L / 4)",
@@ -125,6 +128,8 @@ def _coerce(key: str, typ: str, v):
         if isinstance(v, (int, float)) and not isinstance(v, bool):
             return float(v)
         raise ConfigError(f"{key}: expected a number, got {_describe(v)}")
+    if base == "str" and not isinstance(v, str):
+        raise ConfigError(f"{key}: expected a string, got {_describe(v)}")
     return v
 
 

@@ -24,10 +24,14 @@ __all__ = [
     "check_int",
     "estimated_memory",
     "MAX_SEED",
+    "PLACEMENTS",
 ]
 
 #: seeds are stored as 64-bit integers in run files
 MAX_SEED = 2 ** 63 - 1
+
+#: how the initially separated grains are placed (see scene.initial_state)
+PLACEMENTS = ("random", "grid")
 
 
 class ParameterError(ValueError):
@@ -114,6 +118,11 @@ class SceneParams:
     ``L = sqrt(N / 16)`` and the wall force is ``f0 = 0.8 L``; the loading
     rate is scaled the same way, ``eps = 1.28e-3 L``, so that the stress rate
     is the paper's for every N.
+
+    ``placement`` chooses the initial positions of the separated grains:
+    ``"random"`` (uniform, non-overlapping, the paper's "initially
+    separated" grains; the default) or ``"grid"`` (one grain per cell of a
+    square grid, jittered; kept for comparison).
     """
 
     n: int = 16
@@ -127,6 +136,7 @@ class SceneParams:
     dt: float | None = None
     dt_safety: float = 50.0
     skin: float | None = None
+    placement: str = "random"
 
     def __post_init__(self):
         _check(isinstance(self.n, int) and not isinstance(self.n, bool) and self.n >= 2, "n", self.n,
@@ -139,6 +149,8 @@ class SceneParams:
         _check(_finite(self.density) and self.density > 0, "density", self.density, "must be positive")
         _check(_finite(self.dt_safety) and self.dt_safety >= 1, "dt_safety", self.dt_safety,
                "the number of steps per contact time must be >= 1")
+        _check(isinstance(self.placement, str) and self.placement in PLACEMENTS, "placement", self.placement,
+               "must be one of " + ", ".join(repr(v) for v in PLACEMENTS))
         if self.skin is not None:
             _check(_finite(self.skin) and self.skin > 0, "skin", self.skin, "the neighbour-list skin must be positive")
         limit = stable_time_step(self)

@@ -25,6 +25,11 @@ __all__ = ["PreparationProtocol", "PreparationReport", "prepare", "FailureCriter
            "switch_friction_on", "loading_force"]
 
 
+#: stage 1 and stage 2 damping rates (see PreparationProtocol)
+COMPRESS_DAMPING_DEFAULT = 1.0
+SETTLE_DAMPING_DEFAULT = 0.02
+
+
 def _positive(name, v, allow_zero=False):
     check_real(name, v, positive=True, allow_zero=allow_zero)
 
@@ -38,13 +43,23 @@ def _boolean(name, v):
 class PreparationProtocol:
     """Sec. II D: frictionless, initially separated grains pressed by a constant
     inward force f0 on every wall; a global viscous damping of the centre-of-mass
-    motion for ``compress_time``, then a viscous damping of each grain's motion
-    for ``settle_time``; then friction is switched on. Both damping forces are
-    ``-damping_rate m v`` (with v the centre-of-mass velocity in the first stage)."""
+    motion for ``compress_time`` (stage 1), then a viscous damping of each
+    grain's motion for ``settle_time`` (stage 2); then friction is switched on.
+
+    The damping forces are ``-c1 m V`` in stage 1 (V the centre-of-mass
+    velocity, applied to every grain of mass m) and ``-c2 m v`` (and the torque
+    ``-c2 I omega``) in stage 2; the paper gives neither rate. ``c1 =
+    compress_damping_rate`` and ``c2 = settle_damping_rate``; ``damping_rate``,
+    if given, is used for both stages instead. Defaults (calibrated on 26 N = 16
+    seeds, see the README, "Preparation: choices the paper leaves open"):
+    (to be calibrated)
+    """
 
     compress_time: float = 10.0
     settle_time: float = 40.0
-    damping_rate: float = 1.0
+    compress_damping_rate: float = COMPRESS_DAMPING_DEFAULT
+    settle_damping_rate: float = SETTLE_DAMPING_DEFAULT
+    damping_rate: float | None = None
     record_events: bool = False
     #: The walls of a large box need longer than the paper's 10 time units to
     #: reach the grains and jam them (the compression time grows with the box
@@ -58,11 +73,20 @@ class PreparationProtocol:
     def __post_init__(self):
         _positive("compress_time", self.compress_time)
         _positive("settle_time", self.settle_time, allow_zero=True)
-        _positive("damping_rate", self.damping_rate, allow_zero=True)
+        _positive("compress_damping_rate", self.compress_damping_rate, allow_zero=True)
+        _positive("settle_damping_rate", self.settle_damping_rate, allow_zero=True)
+        if self.damping_rate is not None:
+            _positive("damping_rate", self.damping_rate, allow_zero=True)
         _positive("jam_tolerance", self.jam_tolerance)
         _boolean("record_events", self.record_events)
         if self.max_compress_time is not None:
             _positive("max_compress_time", self.max_compress_time)
+
+    def stage_rates(self) -> tuple[float, float]:
+        """(c1, c2): the damping rates of stage 1 and stage 2."""
+        if self.damping_rate is not None:
+            return self.damping_rate, self.damping_rate
+        return self.compress_damping_rate, self.settle_damping_rate
 
     def compression_limit(self, params: SceneParams) -> float:
         if self.max_compress_time is not None:
@@ -146,9 +170,9 @@ def prepare(params: SceneParams, protocol: PreparationProtocol = PreparationProt
     state = initial_state(params) if state is None else state
     dt = params.time_step
     base = dict(friction=False, record_events=protocol.record_events, **_constant_walls(params.f0))
-    kp1 = KernelParams.from_scene(params, damping_mode=DAMP_CENTRE_OF_MASS,
-                                  damping_rate=protocol.damping_rate, **base)
-    kp2 = kp1.replace(damping_mode=DAMP_GRAINS)
+    c1, c2 = protocol.stage_rates()
+    kp1 = KernelParams.from_scene(params, damping_mode=DAMP_CENTRE_OF_MASS, damping_rate=c1, **base)
+    kp2 = kp1.replace(damping_mode=DAMP_GRAINS, damping_rate=c2)
     stepper = Stepper(state, kp1)
     chunk = max(1, int(round(1.0 / dt)))
     n1 = int(round(protocol.compress_time / dt))

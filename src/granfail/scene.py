@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .params import SceneParams
+from .params import ParameterError, SceneParams
 
-__all__ = ["LEFT", "RIGHT", "BOTTOM", "TOP", "WALL_NAMES", "State", "initial_state", "make_state", "tile_state", "grain_masses"]
+__all__ = ["LEFT", "RIGHT", "BOTTOM", "TOP", "WALL_NAMES", "State", "initial_state", "random_positions", "cell_order", "placement_cell", "make_state", "tile_state", "grain_masses"]
 
 LEFT, RIGHT, BOTTOM, TOP = 0, 1, 2, 3
 WALL_NAMES = ("left", "right", "bottom", "top")
@@ -104,20 +104,50 @@ def grain_masses(radius: np.ndarray, density: float) -> tuple[np.ndarray, np.nda
     return mass, 0.5 * mass * radius * radius
 
 
+#: attempts per grain of the random placement before it gives up
+PLACEMENT_ATTEMPTS = 20000
+
+
 def initial_state(p: SceneParams) -> State:
     """Initially separated grains for the preparation of Sec. II D.
 
-    Radii uniform in [r_min, r_max] and velocities uniform in
-    [-v_init, v_init] are drawn from one PCG64 stream seeded by ``p.seed``.
-    Grains sit in a square grid of cells (row by row, so grain index follows
-    space, which keeps memory access local in the kernel), jittered inside
-    their cell without overlap. The box starts at side L, enlarged only if the
-    grid would not fit the largest grains.
+    Radii uniform in [r_min, r_max], then velocities uniform in
+    [-v_init, v_init], then the positions are drawn from one PCG64 stream
+    seeded by ``p.seed``. ``p.placement`` chooses the positions:
+
+    * ``"random"`` (default): :func:`random_positions`, uniform in the square
+      box of side L without overlaps and without touching a wall; then the
+      grains are renumbered in cell order (:func:`cell_order`) so that grain
+      index follows space, which keeps memory access local in the kernel.
+      The box is never enlarged: a packing too dense to place is refused.
+    * ``"grid"``: a square grid of cells, one grain per cell row by row,
+      jittered inside its cell without overlap. The box starts at side L,
+      enlarged only if the grid would not fit the largest grains.
     """
     rng = np.random.Generator(np.random.PCG64(p.seed))
     n = p.n
     radius = rng.uniform(p.r_min, p.r_max, n)
     vel = rng.uniform(-p.v_init, p.v_init, (n, 2))
+    if p.placement == "random":
+        side = p.box_length
+        pos = random_positions(radius, side, rng)
+        order = cell_order(pos, side, placement_cell(p))
+        radius, vel, pos = radius[order], vel[order], pos[order]
+    else:
+        pos, side = _grid_positions(p, radius, rng)
+    mass, inertia = grain_masses(radius, p.density)
+    mw = p.wall_mass
+    return State(
+        radius=radius, mass=mass, inertia=inertia, pos=pos, vel=vel,
+        theta=np.zeros(n), omega=np.zeros(n),
+        wall_pos=np.array([0.0, side, 0.0, side]), wall_vel=np.zeros(4),
+        wall_mass=np.full(4, mw),
+        force=np.zeros((n, 2)), torque=np.zeros(n), wall_force=np.zeros(4),
+    )
+
+
+def _grid_positions(p: SceneParams, radius: np.ndarray, rng) -> tuple[np.ndarray, float]:
+    n = p.n
     ncol = int(np.ceil(np.sqrt(n)))
     nrow = int(np.ceil(n / ncol))
     cell = max(p.box_length / ncol, 2.05 * p.r_max)
@@ -128,16 +158,77 @@ def initial_state(p: SceneParams) -> State:
     centre += 0.5 * (side - np.array([side_x, side_y]))
     room = 0.5 * cell - radius  # each grain stays inside its own cell
     jitter = rng.uniform(-1.0, 1.0, (n, 2)) * (0.9 * room)[:, None]
-    pos = centre + jitter
-    mass, inertia = grain_masses(radius, p.density)
-    mw = p.wall_mass
-    return State(
-        radius=radius, mass=mass, inertia=inertia, pos=pos, vel=vel,
-        theta=np.zeros(n), omega=np.zeros(n),
-        wall_pos=np.array([0.0, side, 0.0, side]), wall_vel=np.zeros(4),
-        wall_mass=np.full(4, mw),
-        force=np.zeros((n, 2)), torque=np.zeros(n), wall_force=np.zeros(4),
-    )
+    return centre + jitter, side
+
+
+def placement_cell(p: SceneParams) -> float:
+    """Side of the cells of the random placement and of the renumbering:
+    the largest diameter, so overlaps are looked for in the 3 x 3 cells
+    around a candidate only."""
+    return 2.0 * p.r_max
+
+
+def cell_order(pos: np.ndarray, side: float, cell: float) -> np.ndarray:
+    """The permutation that sorts grains by cell of side ``cell`` (row by
+    row from the bottom left; stable, so ties keep their order)."""
+    ncell = max(1, int(side // cell))
+    ij = np.clip((pos / (side / ncell)).astype(np.int64), 0, ncell - 1)
+    return np.argsort(ij[:, 1] * ncell + ij[:, 0], kind="stable")
+
+
+def random_positions(radius: np.ndarray, side: float, rng, attempts: int = PLACEMENT_ATTEMPTS) -> np.ndarray:
+    """Random sequential insertion of disks of ``radius`` (in their order) in
+    the square [0, side]^2: each centre is drawn uniform in
+    [r, side - r]^2 and kept if it overlaps no disk placed before, else
+    drawn again. A grid of cells of the largest diameter finds the
+    candidates' neighbours, so the cost is O(N) below the jamming density of
+    random insertion (an area fraction about 0.55). After ``attempts``
+    rejected draws for one disk a :class:`ParameterError` names the
+    density; nothing loops forever.
+    """
+    n = radius.size
+    rmax = float(radius.max())
+    if 2.0 * rmax >= side:
+        raise ParameterError(f"placement='random': a grain of diameter {2 * rmax:.4g} does not fit in the box "
+                             f"of side {side:.4g}")
+    ncell = max(1, int(side // (2.0 * rmax)))
+    width = side / ncell
+    occupant = [[] for _ in range(ncell * ncell)]  # grain indices per cell
+    pos = np.empty((n, 2))
+    px, py, rr = [0.0] * n, [0.0] * n, radius.tolist()
+    block, used = np.empty(0), 0
+    for i in range(n):
+        r = rr[i]
+        span = side - 2.0 * r
+        for _ in range(attempts):
+            if used + 2 > block.size:  # uniforms are drawn in blocks, always the same way
+                block, used = rng.random(8192), 0
+            x, y = r + span * block[used], r + span * block[used + 1]
+            used += 2
+            cx, cy = min(int(x / width), ncell - 1), min(int(y / width), ncell - 1)
+            if _free(x, y, r, cx, cy, ncell, occupant, px, py, rr):
+                break
+        else:
+            phi = float(np.pi * np.sum(radius[:i + 1] ** 2) / side ** 2)
+            raise ParameterError(
+                f"placement='random': could not place grain {i + 1} of {n} without overlap after {attempts} "
+                f"attempts (area fraction {phi:.3f} of the box of side {side:.4g}); use smaller radii or "
+                "placement='grid'")
+        px[i], py[i] = x, y
+        occupant[cy * ncell + cx].append(i)
+    pos[:, 0], pos[:, 1] = px, py
+    return pos
+
+
+def _free(x, y, r, cx, cy, ncell, occupant, px, py, rr) -> bool:
+    """No disk in the 3 x 3 cells around (cx, cy) overlaps the disk (x, y, r)."""
+    for jy in range(max(cy - 1, 0), min(cy + 2, ncell)):
+        for jx in range(max(cx - 1, 0), min(cx + 2, ncell)):
+            for j in occupant[jy * ncell + jx]:
+                dx, dy, s = x - px[j], y - py[j], r + rr[j]
+                if dx * dx + dy * dy <= s * s:
+                    return False
+    return True
 
 
 def make_state(pos, radius, vel=None, omega=None, walls=(0.0, 1.0, 0.0, 1.0), density: float = 1.0,
