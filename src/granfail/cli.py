@@ -1,4 +1,5 @@
-"""The ``granfail`` command: ``run``, ``resume``, ``analyze``, ``plot``, ``config``, ``bench``.
+"""The ``granfail`` command: ``run``, ``resume``, ``analyze``, ``ensemble``, ``table``, ``plot``, ``config``,
+``bench``.
 
 One grammar for every subcommand:
 
@@ -399,6 +400,9 @@ def build_parser():
 
     from . import analyze
     analyze.register(sub)
+    from . import ensemble, table
+    ensemble.register(sub)
+    table.register(sub)
 
     pl = sub.add_parser("plot", help="draw a run's series, or the packing of one snapshot",
                         description=cmd_plot.__doc__)

@@ -1,0 +1,527 @@
+"""``granfail ensemble``: one run per seed, serially or on every rank of ``mpirun``.
+
+    granfail ensemble --n N --seeds A-B[,C-D,...] --out DIR [--config FILE] [--set SECTION.KEY=VALUE]
+                      [--overwrite] [--quiet] [--json PATH|-]
+    mpirun -n P granfail ensemble ...
+
+Each seed S runs (prepare, load until failure, then the trigger analysis when
+the installed granfail provides it) in its own folder ``DIR/seed-SSSSSS/``
+(six digits), which holds run.h5 and summary.json as ``granfail run`` writes them. ``DIR/ensemble.json``
+records the ensemble's configuration and, once it ends, which seeds are done,
+which failed and which are missing.
+
+Seeds are handed out dynamically and without a master: every process walks
+the seed list in order and takes the next seed that no one has claimed and
+that is not finished. A claim is an exclusive, non-blocking ``flock`` on
+``DIR/seed-SSSSSS/claim.lock`` held while the seed is worked on, so under
+``mpirun -n P`` all P ranks run seeds (a long seed does not hold up the
+others), and two ensemble jobs on the same DIR never work on the same seed.
+The kernel drops a dead process's lock, so nothing needs cleaning after a
+kill.
+
+Rerunning the same command is safe: a seed whose summary.json is written is
+skipped; an unfinished one continues from its last checkpoint
+(granfail.api.resume_run), so the result equals the uninterrupted one. A seed
+that raises leaves ``error.json`` (the one-line message and the traceback) in
+its folder and the other seeds go on; a rerun tries it again. The exit status
+is 0 when every seed is done, 1 when any failed or is missing, 128 + signal
+after SIGTERM/Ctrl-C (each running seed writes its checkpoint first).
+
+A rerun into DIR with another configuration (``--n``, ``--config`` values,
+``--set``) is refused unless ``--overwrite``, which removes the earlier
+ensemble's seed folders first; with the same configuration ``--overwrite``
+changes nothing, so one command line stays rerun-safe. The seed range may
+differ between reruns (an ensemble can be extended).
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import os
+import shutil
+import socket
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+
+__all__ = ["register", "parse_seeds", "EnsembleError", "EnsembleConfig", "SeedResult", "EnsembleReport",
+           "make_config", "seed_folder", "seed_state", "run_ensemble", "ENSEMBLE_FILE", "ERROR_FILE"]
+
+ENSEMBLE_FILE = "ensemble.json"
+ERROR_FILE = "error.json"
+FORMAT = "granfail-ensemble"
+FORMAT_VERSION = 1
+_MPI_VARS = ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_RANK", "MPI_LOCALNRANKS")
+
+
+class EnsembleError(ValueError):
+    """A problem with the ensemble's arguments or its folder, reported as one line."""
+
+
+# --------------------------------------------------------------------------- arguments
+
+def parse_seeds(text: str) -> list[int]:
+    """``0-25`` -> [0, ..., 25]; ``3`` -> [3]; comma lists of either (``0-9,20-29``)."""
+    seeds: list[int] = []
+    items = [x.strip() for x in text.split(",")]
+    if not text.strip() or any(not x for x in items):
+        raise EnsembleError(f"--seeds {text!r}: expected A-B or comma-separated seeds and ranges, e.g. 0-25")
+    for item in items:
+        a, sep, b = item.partition("-")
+        try:
+            lo, hi = int(a), int(b) if sep else int(a)
+        except ValueError:
+            raise EnsembleError(f"--seeds {text!r}: {item!r} is not a seed or a range A-B of seeds") from None
+        if hi < lo:
+            raise EnsembleError(f"--seeds {text!r}: the range {item} is empty ({lo} > {hi})")
+        seeds.extend(range(lo, hi + 1))
+    dup = sorted({s for s in seeds if seeds.count(s) > 1})
+    if dup:
+        raise EnsembleError(f"--seeds {text!r}: seed {dup[0]} is given twice")
+    return seeds
+
+
+@dataclass
+class EnsembleConfig:
+    """What the user asked for. ``given`` (the keys set by --n, the file and
+    --set) is the ensemble's identity: a rerun must give the same."""
+
+    n: int
+    config_file: str | None = None
+    config_text: str | None = None  # the file's contents, as read
+    set: list = field(default_factory=list)
+    given: dict = field(default_factory=dict)
+
+    def build(self, seed: int):
+        """(SceneParams, PreparationProtocol, LoadingProtocol) of one seed."""
+        from . import config as C
+        cfg = C.from_mapping(_nest(self.given), "the ensemble configuration")
+        cfg.scene["seed"] = seed
+        return C.build(cfg)
+
+
+def _nest(given: dict) -> dict:
+    """{"scene": .., "loading.failure": ..} -> the nested form of a file."""
+    out = {k: dict(v) for k, v in given.items() if k != "loading.failure" and v}
+    if given.get("loading.failure"):
+        out.setdefault("loading", {})["failure"] = dict(given["loading.failure"])
+    return out
+
+
+def make_config(n: int, config_file: str | None = None, sets=()) -> EnsembleConfig:
+    """The ensemble configuration, checked (every seed's parameters are built
+    once) before any work; conflicts are refused."""
+    from . import config as C
+    from .params import ParameterError
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise EnsembleError(f"--n {n}: expected a positive number of grains")
+    cfg = C.read_config_file(config_file) if config_file else C.Config()
+    text = None
+    if config_file:
+        with open(config_file, "rb") as fh:
+            text = fh.read().decode(errors="replace")
+    for item in sets:
+        C.apply_override(cfg, item)
+    if cfg.scene.get("seed") is not None:
+        raise EnsembleError("scene.seed is set in the configuration; the ensemble sets each seed (--seeds)")
+    if cfg.scene.get("n") not in (None, n):
+        raise EnsembleError(f"--n {n} contradicts scene.n = {cfg.scene['n']} in the configuration; give it once")
+    cfg.scene["n"] = n
+    given = json.loads(json.dumps({s: dict(cfg.section(s)) for s in C.SECTIONS}, sort_keys=True))
+    ec = EnsembleConfig(n=n, config_file=config_file, config_text=text, set=list(sets), given=given)
+    try:
+        ec.build(0)
+    except ParameterError as e:
+        raise EnsembleError(str(e)) from None
+    return ec
+
+
+# --------------------------------------------------------------------------- one seed
+
+def seed_folder(out: str, seed: int) -> str:
+    return os.path.join(out, f"seed-{seed:06d}")
+
+
+def _read_json(path: str):
+    try:
+        with open(path) as fh:
+            return json.load(fh)
+    except (OSError, ValueError):
+        return None
+
+
+def seed_state(folder: str) -> str:
+    """``done`` (summary with the trigger analysis, or no failure to analyse),
+    ``untriggered`` (summary of a failed run without the trigger analysis),
+    ``failed`` (error.json), ``partial`` (begun), or ``absent``."""
+    from .api import SUMMARY_NAME
+    s = _read_json(os.path.join(folder, SUMMARY_NAME))
+    if isinstance(s, dict):
+        if "trigger_mechanism" in s or s.get("failure_detected") is False:
+            return "done"
+        return "untriggered"
+    if os.path.exists(os.path.join(folder, ERROR_FILE)):
+        return "failed"
+    if os.path.exists(os.path.join(folder, "run.h5")) or os.path.isdir(os.path.join(folder, "run.h5.segments")):
+        return "partial"
+    return "absent"
+
+
+@dataclass
+class SeedResult:
+    """What one process did with one seed in this invocation."""
+
+    seed: int
+    status: str  # done, skipped (finished before), failed, busy (claimed by another process), interrupted
+    rank: int = 0
+    wall_time: float = 0.0
+    message: str = ""
+
+
+def _dem(cfg: EnsembleConfig, seed: int, folder: str, interrupt) -> dict:
+    """Run, resume or just read the seed's DEM run; its summary."""
+    from .api import SUMMARY_NAME, resume_run, run_to_folder
+    from .recording import segments_dir
+    from .runfile import RunFile
+    from .jsonio import write_json_atomic
+    run_path = os.path.join(folder, "run.h5")
+    summary_path = os.path.join(folder, SUMMARY_NAME)
+    summary = _read_json(summary_path)
+    if isinstance(summary, dict):
+        return summary
+    resumable = os.path.exists(run_path)
+    if os.path.isdir(segments_dir(run_path)):
+        with RunFile(run_path, prefer_segments=True) as rf:
+            resumable = rf.finished or ("t_start" in rf.meta and rf.n_segments > 0)
+    if resumable:
+        outcome = resume_run(folder, interrupt=interrupt)
+    else:  # nothing there, or stopped during the preparation (which has no checkpoint)
+        params, prep, loading = cfg.build(seed)
+        outcome = run_to_folder(params, prep, loading, folder, overwrite=True, interrupt=interrupt)
+    if not os.path.exists(summary_path):  # resume_run leaves a finished run's files as they are
+        write_json_atomic(summary_path, outcome.summary)
+    return outcome.summary
+
+
+def _petsc_on_own_rank(comm) -> None:
+    """Under MPI each seed belongs to one rank: PETSc (used by the trigger
+    analysis) must then run on that rank alone, not on COMM_WORLD."""
+    if comm is None or "petsc4py.PETSc" in sys.modules:
+        return
+    import importlib
+    from mpi4py import MPI
+    from . import _petsc  # sets PETSC_DIR/SLEPC_DIR
+    import petsc4py
+    petsc4py.init(["granfail"], comm=MPI.COMM_SELF)
+    importlib.import_module("petsc4py.PETSc")
+    _petsc.init(["granfail"])  # adopts the running PETSc (and starts SLEPc on it)
+
+
+def _trigger(folder: str, summary: dict, comm) -> dict:
+    """Add the trigger analysis to a failed run's summary when the installed
+    granfail has ``granfail.api.trigger_run`` (it rewrites summary.json)."""
+    from . import api
+    from .api import SUMMARY_NAME
+    trigger_run = getattr(api, "trigger_run", None)
+    if trigger_run is None or not summary.get("failure_detected") or "trigger_mechanism" in summary:
+        return summary
+    _petsc_on_own_rank(comm)
+    trigger_run(folder)
+    return _read_json(os.path.join(folder, SUMMARY_NAME)) or summary
+
+
+def _record_error(folder: str, seed: int, rank: int, exc: BaseException) -> str:
+    from .jsonio import write_json_atomic
+    line = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}".rstrip(": ")
+    write_json_atomic(os.path.join(folder, ERROR_FILE), {
+        "seed": seed, "error": line, "traceback": traceback.format_exc(), "rank": rank,
+        "host": socket.gethostname(), "time": _now()})
+    return line
+
+
+def process_seed(cfg: EnsembleConfig, out: str, seed: int, rank: int = 0, comm=None, interrupt=None) -> SeedResult:
+    """Claim one seed and bring it to done (or record why not)."""
+    from .protocols import Interrupted
+    from .recording import RunLock, RunLockedError
+    folder = seed_folder(out, seed)
+    os.makedirs(folder, exist_ok=True)
+    try:
+        claim = RunLock(os.path.join(folder, "claim")).acquire()
+    except RunLockedError:
+        return SeedResult(seed, "busy", rank)
+    t0 = time.perf_counter()
+    try:
+        if seed_state(folder) == "done":
+            return SeedResult(seed, "skipped", rank)
+        err = os.path.join(folder, ERROR_FILE)
+        if os.path.exists(err):
+            os.unlink(err)  # tried again now
+        try:
+            summary = _trigger(folder, _dem(cfg, seed, folder, interrupt), comm)
+        except Interrupted as e:
+            return SeedResult(seed, "interrupted", rank, time.perf_counter() - t0, str(e))
+        except Exception as e:  # one seed's failure must not stop the others
+            return SeedResult(seed, "failed", rank, time.perf_counter() - t0, _record_error(folder, seed, rank, e))
+        return SeedResult(seed, "done", rank, time.perf_counter() - t0, _describe(summary))
+    finally:
+        claim.release()
+
+
+def _describe(s: dict) -> str:
+    if not s.get("failure_detected"):
+        return f"no failure detected ({s.get('stopped_because', '')})"
+    t, R = s.get("failure_time"), s.get("R_failure")
+    text = "failure" + (f" at loading time {t:.2f}" if isinstance(t, (int, float)) else "")
+    text += f", R = {R:.3f}" if isinstance(R, (int, float)) else ""
+    if s.get("trigger_mechanism"):
+        text += f", trigger: {s['trigger_mechanism']}"
+    return text
+
+
+# --------------------------------------------------------------------------- the ensemble
+
+@dataclass
+class EnsembleReport:
+    """The state of an ensemble folder after an invocation (ensemble.json)."""
+
+    out: str
+    config: EnsembleConfig
+    seeds: list  # requested by this invocation
+    layout: str = "seed-SSSSSS/ (six digits): run.h5 and summary.json; error.json if the seed raised"
+    done: list = field(default_factory=list)
+    failed: list = field(default_factory=list)  # {"seed", "error"}
+    missing: list = field(default_factory=list)  # neither done nor failed (busy elsewhere, stopped, not reached)
+    untriggered: list = field(default_factory=list)  # done, but the trigger analysis was not available
+    ran: list = field(default_factory=list)  # SeedResult of this invocation
+    ranks: int = 1
+    started: str = ""
+    finished: str | None = None
+    interrupted_by: int | None = None  # signal number
+    format: str = FORMAT
+    format_version: int = FORMAT_VERSION
+
+    @property
+    def exit_status(self) -> int:
+        if self.interrupted_by is not None:
+            return 128 + int(self.interrupted_by)
+        return 1 if (self.failed or self.missing) else 0
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["exit_status"] = self.exit_status
+        return d
+
+
+def _now() -> str:
+    return datetime.datetime.now().isoformat(timespec="seconds")
+
+
+def _tally(rep: EnsembleReport) -> None:
+    """done / failed / missing from what is on disk now."""
+    rep.done, rep.failed, rep.missing, rep.untriggered = [], [], [], []
+    for seed in rep.seeds:
+        folder = seed_folder(rep.out, seed)
+        state = seed_state(folder)
+        if state in ("done", "untriggered"):
+            rep.done.append(seed)
+            if state == "untriggered":
+                rep.untriggered.append(seed)
+        elif state == "failed":
+            e = _read_json(os.path.join(folder, ERROR_FILE)) or {}
+            rep.failed.append({"seed": seed, "error": str(e.get("error", "see error.json"))})
+        else:
+            rep.missing.append(seed)
+
+
+def _prepare_folder(cfg: EnsembleConfig, out: str, overwrite: bool) -> None:
+    """Refuse a folder of another configuration (or remove its seeds with
+    ``overwrite``); write the configuration."""
+    from .jsonio import JSONTargetError, write_json_atomic
+    from .recording import RunLock, RunLockedError
+    try:  # a folder that cannot be written is refused when ensemble.json is written, below
+        os.makedirs(out, exist_ok=True)
+    except OSError as e:
+        raise EnsembleError(f"--out {out}: cannot create the folder ({e.strerror})") from None
+    path = os.path.join(out, ENSEMBLE_FILE)
+    old = _read_json(path) if os.path.exists(path) else None
+    if os.path.exists(path) and not isinstance(old, dict):
+        raise EnsembleError(f"{path}: unreadable; remove it or choose another --out")
+    if old is not None and (old.get("config") or {}).get("given") != cfg.given:
+        if not overwrite:
+            raise EnsembleError(f"--out {out}: holds an ensemble of another configuration "
+                                f"(n = {old.get('config', {}).get('n')}, see {ENSEMBLE_FILE}); "
+                                "use --overwrite to replace it or choose another --out")
+        for name in sorted(os.listdir(out)):
+            folder = os.path.join(out, name)
+            if not (name.startswith("seed-") and os.path.isdir(folder)):
+                continue
+            try:
+                with RunLock(os.path.join(folder, "claim")):
+                    shutil.rmtree(folder)
+            except RunLockedError:
+                raise EnsembleError(f"--out {out}: another process is working on {name}; "
+                                    "cannot --overwrite while it runs") from None
+    try:
+        write_json_atomic(path, {"format": FORMAT, "format_version": FORMAT_VERSION,
+                                 "config": dataclasses.asdict(cfg), "started": _now()})
+    except JSONTargetError as e:
+        raise EnsembleError(f"--out {out}: {e}") from None
+
+
+def world_comm():
+    """COMM_WORLD when this process is one of several MPI ranks, else None
+    (mpi4py is imported only under an MPI launcher)."""
+    if not any(v in os.environ for v in _MPI_VARS):
+        return None
+    from mpi4py import MPI
+    return MPI.COMM_WORLD if MPI.COMM_WORLD.Get_size() > 1 else None
+
+
+class _Progress:
+    """Rank 0's account: a line per seed it finishes, with the ensemble's
+    count (from the folders) and the estimated time left."""
+
+    def __init__(self, rep: EnsembleReport, quiet: bool):
+        self.rep, self.quiet = rep, quiet
+        self.t0 = time.perf_counter()
+        self.start = self._finished()
+
+    def _finished(self) -> int:
+        return sum(1 for s in self.rep.seeds if seed_state(seed_folder(self.rep.out, s)) in ("done", "untriggered",
+                                                                                             "failed"))
+
+    def __call__(self, r: SeedResult) -> None:
+        if self.quiet or r.status in ("skipped", "busy"):
+            return
+        now = self._finished()
+        total = len(self.rep.seeds)
+        rate = (now - self.start) / max(time.perf_counter() - self.t0, 1e-9)
+        left = f", about {_duration((total - now) / rate)} left" if rate > 0 and now < total else ""
+        print(f"granfail ensemble: seed {r.seed} {r.status} ({r.message}; {r.wall_time:.1f} s); "
+              f"{now}/{total} seeds finished{left}", file=sys.stderr, flush=True)
+
+
+def _duration(s: float) -> str:
+    return f"{s:.0f} s" if s < 120 else (f"{s / 60:.0f} min" if s < 7200 else f"{s / 3600:.1f} h")
+
+
+def _one_per_seed(results: list) -> list:
+    """One result per seed, by seed: the process that worked on it rather than
+    one that came later and found it finished (or found it claimed)."""
+    rank_of = {"busy": 0, "skipped": 1}
+    best: dict[int, SeedResult] = {}
+    for r in results:
+        if r.seed not in best or rank_of.get(r.status, 2) > rank_of.get(best[r.seed].status, 2):
+            best[r.seed] = r
+    return [best[s] for s in sorted(best) if best[s].status != "busy"]
+
+
+def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, comm=None, interrupt=None,
+                 quiet: bool = True) -> EnsembleReport:
+    """Bring every seed of ``seeds`` to done in ``out`` (see the module doc).
+    ``comm``: an mpi4py communicator whose ranks share the work (None: this
+    process alone). Every rank returns the same report."""
+    rank, size = (comm.Get_rank(), comm.Get_size()) if comm is not None else (0, 1)
+    rep = EnsembleReport(out=out, config=cfg, seeds=list(seeds), ranks=size, started=_now())
+    error = None
+    if rank == 0:
+        try:
+            _prepare_folder(cfg, out, overwrite)
+        except EnsembleError as e:
+            error = str(e)
+    if comm is not None:
+        error = comm.bcast(error, root=0)
+    if error is not None:
+        raise EnsembleError(error)
+    progress = _Progress(rep, quiet) if rank == 0 else None
+    mine: list[SeedResult] = []
+    for seed in rep.seeds:
+        if interrupt is not None and interrupt():
+            break
+        r = process_seed(cfg, out, seed, rank, comm, interrupt)
+        mine.append(r)
+        if progress is not None:
+            progress(r)
+        if r.status == "interrupted":
+            break
+    signal_seen = getattr(interrupt, "signal", None) if interrupt is not None and interrupt() else None
+    if comm is not None:  # every rank has finished its seeds once this returns
+        gathered = comm.gather((mine, signal_seen), root=0)
+        if rank == 0:
+            mine = [r for rs, _ in gathered for r in rs]
+            signal_seen = next((s for _, s in gathered if s is not None), None)
+    if rank == 0:
+        rep.ran = _one_per_seed(mine)
+        rep.interrupted_by = int(signal_seen) if signal_seen is not None else None
+        _tally(rep)
+        rep.finished = _now()
+        from .jsonio import write_json_atomic
+        write_json_atomic(os.path.join(out, ENSEMBLE_FILE), rep.to_dict())
+    if comm is not None:
+        rep = comm.bcast(rep, root=0)
+    return rep
+
+
+# --------------------------------------------------------------------------- command
+
+def register(subparsers) -> None:
+    """Add the ``ensemble`` sub-command to an argparse subparsers object."""
+    p = subparsers.add_parser("ensemble", help="one run per seed (serially, or shared by the ranks of mpirun)",
+                              description=__doc__.split("\n\n")[1].replace("\n", " "))
+    p.add_argument("--n", type=int, required=True, help="number of grains of every packing")
+    p.add_argument("--seeds", required=True, metavar="A-B[,C-D]", help="seeds: a range A-B (both included), "
+                                                                       "single seeds, or a comma list of them")
+    p.add_argument("--out", required=True, metavar="DIR", help="ensemble folder (one seed-SSSSSS/ per seed)")
+    p.add_argument("--config", metavar="FILE", help="TOML or JSON configuration for every seed (no scene.seed)")
+    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="set one configuration key")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an ensemble of another configuration in DIR (removes its seed folders)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--json", metavar="PATH|-", help="write the final report as JSON to PATH ('-': stdout)")
+    p.set_defaults(func=cmd_ensemble)
+
+
+def _print_report(rep: EnsembleReport) -> None:
+    failed = ", ".join(f"{f['seed']} ({f['error']})" for f in rep.failed)
+    lines = [f"granfail ensemble: {len(rep.done)} done, {len(rep.failed)} failed, {len(rep.missing)} missing "
+             f"of {len(rep.seeds)} seeds in {rep.out} ({rep.ranks} process{'es' if rep.ranks > 1 else ''})"]
+    if rep.failed:
+        lines.append(f"  failed: {failed}")
+    if rep.missing:
+        lines.append(f"  missing: {_ranges(rep.missing)}")
+    if rep.untriggered:
+        lines.append(f"  without the trigger analysis: {_ranges(rep.untriggered)}")
+    print("\n".join(lines), file=sys.stderr)
+
+
+def _ranges(seeds: list) -> str:
+    out, k = [], 0
+    while k < len(seeds):
+        j = k
+        while j + 1 < len(seeds) and seeds[j + 1] == seeds[j] + 1:
+            j += 1
+        out.append(str(seeds[k]) if j == k else f"{seeds[k]}-{seeds[j]}")
+        k = j + 1
+    return ",".join(out)
+
+
+def cmd_ensemble(args) -> int:
+    from .cli import CLIError, StopRequest
+    from .jsonio import check_json_target, emit_json
+    try:
+        seeds = parse_seeds(args.seeds)
+        cfg = make_config(args.n, args.config, args.set or [])
+        check_json_target(args.json)
+        comm = world_comm()
+        with StopRequest() as stop:
+            rep = run_ensemble(cfg, seeds, args.out, overwrite=args.overwrite, comm=comm, interrupt=stop,
+                               quiet=args.quiet)
+    except EnsembleError as e:
+        raise CLIError(str(e)) from None
+    if comm is None or comm.Get_rank() == 0:
+        if not args.quiet or rep.exit_status:
+            _print_report(rep)
+        emit_json(args.json, rep.to_dict())
+    return rep.exit_status
