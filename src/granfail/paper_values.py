@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 __all__ = ["Stat", "MECHANISMS", "MECHANISM_COUNTS", "MECHANISM_SOURCE", "STATUS_CHANGE_KINDS",
-           "STATUS_CHANGE_SOURCE", "CIRCUITS", "CIRCUIT_PARITY", "CIRCUITS_SOURCE", "NULL_MODES",
+           "STATUS_CHANGE_SOURCE", "CIRCUITS", "CIRCUIT_PARITY", "CIRCUITS_SOURCE", "CIRCUIT_PARITY_SOURCE", "NULL_MODES",
            "NULL_MODES_SOURCE", "ENERGY_CONTRIBUTIONS", "ENERGY_SOURCE", "SCALARS"]
 
 
@@ -54,7 +54,8 @@ CIRCUITS = {
 }
 #: Sec. V F, after Table III: mean numbers of even and odd circuits
 CIRCUIT_PARITY = {16: {"even": 3.77, "odd": 3.35}, 32: {"even": 9.85, "odd": 10.42}}
-CIRCUITS_SOURCE = "Table III and the text after it (Sec. V F)"
+CIRCUITS_SOURCE = "Table III (Sec. V F)"
+CIRCUIT_PARITY_SOURCE = "Sec. V F, after Table III"
 
 #: Table IV: mean number of nontrivial null modes per packing at
 #: t_trigger - 0.2 (before), t_trigger (at) and t_trigger + 0.2 (during)

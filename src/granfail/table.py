@@ -1,0 +1,335 @@
+"""``granfail table``: the paper's tables from an ensemble's summary.json files.
+
+    granfail table DIR [DIR ...] [--json PATH|-]
+
+Reads only the ``summary.json`` files found under the folders (a run folder,
+an ensemble folder, or any tree of them; nothing is recomputed, so a
+re-analysed ensemble is tabulated again without rerunning it), groups the
+packings by N and prints, each beside the value of the paper
+(:mod:`granfail.paper_values`):
+
+* Table II: how many packings fail through each trigger mechanism, with a
+  68.27 % (one sigma) Wilson score interval of the fraction;
+* the kinds of status change at the trigger (Sec. V E);
+* Table III: mean number of circuits of each length at the trigger;
+* Table IV: mean number of nontrivial null modes before, at and during failure;
+* Table V: beta and the contributions to the second derivative of E_kin;
+* the means and standard deviations of t_trigger, R_trigger, the initial
+  hyperstatic number H, beta (observed, Eq. 28, best fit) and n_f.n_v.
+
+A key a summary lacks (a run without a detected failure, or one not yet
+analysed) is left out of that statistic and counted under "missing"; a
+statistic without any value reads "n/a". Standard deviations are the sample
+ones (n - 1 in the denominator).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+from dataclasses import dataclass, field
+
+from . import paper_values as PV
+
+__all__ = ["register", "TableError", "TableReport", "GroupTable", "CountRow", "MeanRow", "collect", "tabulate",
+           "wilson_interval", "CONFIDENCE", "format_report"]
+
+#: confidence level of the binomial intervals: one standard deviation of a normal
+CONFIDENCE = 0.6827
+SUMMARY = "summary.json"
+KINDS = ("sliding", "opening", "closing", "sticking", "compound")
+CIRCUIT_KEYS = ("3", "4", "5", "6", "7", "8", "9", "even", "odd")
+ENERGY_KEYS = ("imbalance", "load", "vkv", "geometric", "sum")
+SCALAR_KEYS = ("t_trigger", "R_trigger", "H_initial", "H_before", "H_at", "H_after", "beta_total_fit",
+               "beta_theory", "beta_best_fit", "nf_dot_nv")
+
+
+class TableError(ValueError):
+    """A folder to tabulate that does not exist or holds no summary."""
+
+
+# --------------------------------------------------------------------------- statistics
+
+def wilson_interval(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """The Wilson score interval of a binomial fraction k/n (without continuity
+    correction), from scipy.stats.binomtest."""
+    from scipy.stats import binomtest
+    ci = binomtest(k, n).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def _number(v) -> float | None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+@dataclass
+class CountRow:
+    """How many packings of a group have one value of a category (a trigger
+    mechanism, a kind of status change), among ``total`` that have one."""
+
+    name: str
+    count: int
+    total: int
+    fraction: float | None
+    low: float | None  # the 68.27 % Wilson interval of the fraction
+    high: float | None
+    paper_count: int | None = None
+    paper_total: int | None = None
+    paper_fraction: float | None = None
+    paper_inside: bool | None = None  # the paper's fraction lies in our interval
+
+
+@dataclass
+class MeanRow:
+    """Mean and sample standard deviation of one quantity over a group."""
+
+    name: str
+    mean: float | None
+    sd: float | None
+    used: int  # packings with a value
+    missing: int  # packings without one
+    paper_mean: float | None = None
+    paper_sd: float | None = None
+    paper_source: str = ""
+
+
+@dataclass
+class GroupTable:
+    """Every table for the packings of one N."""
+
+    n: int
+    seeds: list = field(default_factory=list)
+    failures: int = 0  # summaries with failure_detected
+    analysed: int = 0  # summaries with a trigger_mechanism
+    mechanisms: list = field(default_factory=list)  # CountRow, Table II
+    kinds: list = field(default_factory=list)  # CountRow, Sec. V E
+    circuits: list = field(default_factory=list)  # MeanRow, Table III
+    null_modes: list = field(default_factory=list)  # MeanRow, Table IV
+    energy_total_fit: list = field(default_factory=list)  # MeanRow, Table V
+    energy_best_fit: list = field(default_factory=list)
+    scalars: list = field(default_factory=list)  # MeanRow
+
+
+@dataclass
+class TableReport:
+    """What ``granfail table`` prints (``--json`` writes :meth:`to_dict`)."""
+
+    folders: list
+    confidence: float = CONFIDENCE
+    interval: str = "Wilson score interval (scipy.stats.binomtest, method='wilson')"
+    groups: list = field(default_factory=list)  # GroupTable, by N
+    unreadable: list = field(default_factory=list)  # [path, reason]
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _count_rows(values: list, names, paper: dict | None, extra_names=()) -> list:
+    """CountRows of the categories ``names`` (plus any other value seen)."""
+    total = len(values)
+    seen = list(names) + [x for x in extra_names if x not in names]
+    seen += sorted({v for v in values if v not in seen})
+    paper_total = None
+    if paper is not None:
+        paper_total = paper.get("total", sum(v for k, v in paper.items() if k != "total"))
+    rows = []
+    for name in seen:
+        k = sum(1 for v in values if v == name)
+        lo, hi = wilson_interval(k, total) if total else (None, None)
+        row = CountRow(name=name, count=k, total=total, fraction=k / total if total else None, low=lo, high=hi)
+        if paper is not None and name in paper:
+            row.paper_count, row.paper_total = paper[name], paper_total
+            row.paper_fraction = paper[name] / paper_total
+            if lo is not None:
+                row.paper_inside = bool(lo <= row.paper_fraction <= hi)
+        rows.append(row)
+    return rows
+
+
+def _mean_row(name: str, values: list, size: int, paper: PV.Stat | None = None) -> MeanRow:
+    xs = [x for x in (_number(v) for v in values) if x is not None]
+    mean = sum(xs) / len(xs) if xs else None
+    sd = math.sqrt(sum((x - mean) ** 2 for x in xs) / (len(xs) - 1)) if len(xs) > 1 else None
+    row = MeanRow(name=name, mean=mean, sd=sd, used=len(xs), missing=size - len(xs))
+    if paper is not None:
+        row.paper_mean, row.paper_sd, row.paper_source = paper.mean, paper.sd, paper.source
+    return row
+
+
+def _sub(summary: dict, *keys):
+    """summary[k1][k2]... or None where any level is missing."""
+    v = summary
+    for k in keys:
+        if not isinstance(v, dict):
+            return None
+        v = v.get(k)
+    return v
+
+
+def tabulate_group(n: int, summaries: list) -> GroupTable:
+    """The tables of one N from its summaries."""
+    size = len(summaries)
+    g = GroupTable(n=n, seeds=sorted(s.get("seed") for s in summaries if isinstance(s.get("seed"), int)))
+    g.failures = sum(1 for s in summaries if s.get("failure_detected") is True)
+    mech = [s["trigger_mechanism"] for s in summaries if isinstance(s.get("trigger_mechanism"), str)]
+    g.analysed = len(mech)
+    g.mechanisms = _count_rows(mech, PV.MECHANISMS, PV.MECHANISM_COUNTS.get(n), extra_names=("unclassified",))
+    kinds = [s["trigger_kind"] for s in summaries if isinstance(s.get("trigger_kind"), str)]
+    g.kinds = _count_rows(kinds, KINDS, PV.STATUS_CHANGE_KINDS if n == 16 else None)
+    paper_c = {k: PV.Stat(v, None, PV.CIRCUITS_SOURCE) for k, v in PV.CIRCUITS.get(n, {}).items()}
+    paper_c.update({k: PV.Stat(v, None, PV.CIRCUIT_PARITY_SOURCE) for k, v in PV.CIRCUIT_PARITY.get(n, {}).items()})
+    g.circuits = [_mean_row(k, [_sub(s, "circuits", k) for s in summaries], size, paper_c.get(k))
+                  for k in CIRCUIT_KEYS]
+    paper_nm = PV.NULL_MODES.get(n, {})
+    g.null_modes = [_mean_row(k, [s.get(f"null_modes_{k}") for s in summaries], size,
+                              PV.Stat(paper_nm[k], None, PV.NULL_MODES_SOURCE) if k in paper_nm else None)
+                    for k in ("before", "at", "during")]
+    beta_key = {"total_fit": "beta_theory", "best_fit": "beta_best_fit"}
+    for fit in ("total_fit", "best_fit"):
+        paper = PV.ENERGY_CONTRIBUTIONS[fit] if n == 16 else {}
+        rows = [_mean_row("beta", [s.get(beta_key[fit]) for s in summaries], size, paper.get("beta"))]
+        rows += [_mean_row(k, [_sub(s, "energy_contributions", fit, k) for s in summaries], size, paper.get(k))
+                 for k in ENERGY_KEYS]
+        setattr(g, f"energy_{fit}", rows)
+    g.scalars = [_mean_row(k, [s.get(k) for s in summaries], size, PV.SCALARS.get(k) if n == 16 else None)
+                 for k in SCALAR_KEYS]
+    return g
+
+
+# --------------------------------------------------------------------------- reading
+
+def _summary_paths(folder: str):
+    if os.path.isfile(folder):
+        yield folder
+        return
+    for root, dirs, files in os.walk(folder):
+        dirs[:] = sorted(d for d in dirs if not d.endswith(".segments"))
+        if SUMMARY in files:
+            yield os.path.join(root, SUMMARY)
+
+
+def collect(folders) -> tuple[list, list]:
+    """(summaries, unreadable [path, reason]) of every summary.json under the
+    folders, each file once."""
+    seen, summaries, bad = set(), [], []
+    for folder in folders:
+        if not os.path.exists(folder):
+            raise TableError(f"{folder}: no such file or folder")
+        for path in _summary_paths(folder):
+            real = os.path.realpath(path)
+            if real in seen:
+                continue
+            seen.add(real)
+            try:
+                with open(path) as fh:
+                    s = json.load(fh)
+            except (OSError, ValueError, UnicodeDecodeError) as e:
+                bad.append([path, str(getattr(e, "strerror", None) or e).splitlines()[0]])
+                continue
+            if not isinstance(s, dict) or not isinstance(s.get("n"), int) or isinstance(s.get("n"), bool):
+                bad.append([path, "not a run summary (no integer 'n')"])
+                continue
+            summaries.append(s)
+    return summaries, bad
+
+
+def tabulate(folders) -> TableReport:
+    """The report of every summary under ``folders``."""
+    folders = list(folders)
+    summaries, bad = collect(folders)
+    if not summaries:
+        raise TableError(f"{', '.join(folders)}: no readable summary.json found"
+                         + (f" ({len(bad)} unreadable)" if bad else ""))
+    by_n: dict[int, list] = {}
+    for s in summaries:
+        by_n.setdefault(s["n"], []).append(s)
+    return TableReport(folders=folders, groups=[tabulate_group(n, by_n[n]) for n in sorted(by_n)], unreadable=bad)
+
+
+# --------------------------------------------------------------------------- text
+
+def _f(x, digits=2) -> str:
+    return "n/a" if x is None else f"{x:.{digits}f}"
+
+
+def _pm(mean, sd, digits=2) -> str:
+    if mean is None:
+        return "n/a"
+    return _f(mean, digits) if sd is None else f"{_f(mean, digits)} +- {_f(sd, digits)}"
+
+
+def _count_lines(title: str, rows: list, source: str) -> list:
+    out = [title, f"  {'':<14}{'ours':>8}  {'fraction [68% interval]':<26}{'paper':>8}  {'fraction':>8}  inside"]
+    for r in rows:
+        ours = f"{r.count}/{r.total}"
+        frac = "n/a" if r.fraction is None else f"{r.fraction:.2f} [{r.low:.2f}, {r.high:.2f}]"
+        paper = "-" if r.paper_count is None else f"{r.paper_count}/{r.paper_total}"
+        pf = "-" if r.paper_fraction is None else f"{r.paper_fraction:.2f}"
+        inside = "-" if r.paper_inside is None else ("yes" if r.paper_inside else "no")
+        out.append(f"  {r.name:<14}{ours:>8}  {frac:<26}{paper:>8}  {pf:>8}  {inside}")
+    if source:
+        out.append(f"  (paper: {source})")
+    return out
+
+
+def _mean_lines(title: str, rows: list, digits: int = 2) -> list:
+    out = [title, f"  {'':<16}{'ours (mean +- sd)':>22}  {'used':>5} {'missing':>7}  {'paper':>16}  source"]
+    for r in rows:
+        paper = "-" if r.paper_mean is None else _pm(r.paper_mean, r.paper_sd, digits)
+        out.append(f"  {r.name:<16}{_pm(r.mean, r.sd, digits):>22}  {r.used:>5} {r.missing:>7}  {paper:>16}  "
+                   f"{r.paper_source or '-'}")
+    return out
+
+
+def format_report(rep: TableReport) -> str:
+    lines = [f"granfail table: {', '.join(rep.folders)}",
+             f"binomial intervals: {rep.interval} at {100 * rep.confidence:.2f} %"]
+    for path, reason in rep.unreadable:
+        lines.append(f"unreadable: {path} ({reason})")
+    for g in rep.groups:
+        lines += ["", f"=== N = {g.n}: {len(g.seeds)} packings, {g.failures} with a detected failure, "
+                      f"{g.analysed} with a trigger mechanism"]
+        lines += _count_lines("Table II: trigger mechanisms", g.mechanisms,
+                              PV.MECHANISM_SOURCE if g.n in PV.MECHANISM_COUNTS else "")
+        lines += _count_lines("Kinds of status change at the trigger", g.kinds,
+                              PV.STATUS_CHANGE_SOURCE if g.n == 16 else "")
+        lines += _mean_lines("Table III: circuits per packing at the trigger", g.circuits)
+        lines += _mean_lines("Table IV: nontrivial null modes (t_trigger - 0.2, t_trigger, t_trigger + 0.2)",
+                             g.null_modes)
+        lines += _mean_lines("Table V, total fit: beta (Eq. 28) and contributions to d2E_kin/dt2 (%)",
+                             g.energy_total_fit)
+        lines += _mean_lines("Table V, best fit: beta and contributions (%)", g.energy_best_fit)
+        lines += _mean_lines("Means", g.scalars)
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- command
+
+def register(subparsers) -> None:
+    """Add the ``table`` sub-command to an argparse subparsers object."""
+    p = subparsers.add_parser("table", help="Tables II-V of the paper from the summaries of an ensemble",
+                              description=__doc__.split("\n\n")[2].replace("\n", " "))
+    p.add_argument("folders", nargs="+", metavar="DIR", help="ensemble or run folders (searched for summary.json)")
+    p.add_argument("--json", metavar="PATH|-", help="write the tables as JSON to PATH ('-': stdout, instead of text)")
+    p.set_defaults(func=run_table)
+
+
+def run_table(args) -> int:
+    from .cli import CLIError
+    from .jsonio import check_json_target, emit_json
+    check_json_target(args.json)
+    try:
+        rep = tabulate(args.folders)
+    except TableError as e:
+        raise CLIError(str(e)) from None
+    if args.json == "-":
+        emit_json("-", rep.to_dict())
+        return 0
+    sys.stdout.write(format_report(rep))
+    emit_json(args.json, rep.to_dict())
+    return 0
