@@ -50,9 +50,22 @@ class PreparationProtocol:
     velocity, applied to every grain of mass m) and ``-c2 m v`` (and the torque
     ``-c2 I omega``) in stage 2; the paper gives neither rate. ``c1 =
     compress_damping_rate`` and ``c2 = settle_damping_rate``; ``damping_rate``,
-    if given, is used for both stages instead. Defaults (calibrated on 26 N = 16
-    seeds, see the README, "Preparation: choices the paper leaves open"):
-    (to be calibrated)
+    if given, is used for both stages instead. The defaults are calibrated to
+    the paper's kinetic energies after each stage for N = 16 (Sec. II D; the
+    README's "Preparation: choices the paper leaves open" gives the numbers):
+
+    * ``c1 = 1``: stage 1 must remove the centre-of-mass motion, which the
+      contact dashpots cannot; it decays like exp(-c1 t), so after 10 time
+      units its energy is below that of the grains without contacts for
+      c1 >= 1, which is where the paper says the remaining energy sits. The
+      mean after compression is then close to the paper's 6.9e-8; smaller
+      rates leave a drifting packing and more energy, larger ones hardly
+      change it (the rattlers are not damped by c1).
+    * ``c2 = 0.02``: stage 2 should leave the paper's 3.0e-9 on average; the
+      rattlers' collisions with their cages alone already take the mean below
+      that (about 1.5e-9 even with c2 = 0), so the paper's value cannot be
+      reached and c2 is the largest rate at which the mean stays at that
+      level; c2 = 1 would leave about 1e-27.
     """
 
     compress_time: float = 10.0
