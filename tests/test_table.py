@@ -1,0 +1,169 @@
+"""granfail table on synthetic summary.json files with known counts and means."""
+import json
+import math
+import os
+
+import pytest
+from scipy.stats import norm
+
+from granfail import paper_values as PV
+from granfail import table as T
+from granfail.cli import main
+
+
+def _summary(n, seed, mechanism=None, **kw):
+    s = {"n": n, "seed": seed, "failure_detected": mechanism is not None, "wall_time": 1.0}
+    if mechanism is not None:
+        s["trigger_mechanism"] = mechanism
+    s.update(kw)
+    return s
+
+
+# N = 16: 2 instability, 2 null mode, 1 ambushed, 1 unclassified, 1 without a failure
+N16 = [
+    _summary(16, 0, "instability", t_trigger=100.0, R_trigger=1.0, trigger_kind="sliding",
+             circuits={"3": 1, "4": 4, "even": 4, "odd": 1}, null_modes_before=0, null_modes_at=1,
+             null_modes_during=1, energy_contributions={"total_fit": {"imbalance": 90.0, "vkv": -20.0},
+                                                        "best_fit": None}, beta_theory=0.3),
+    _summary(16, 1, "instability", t_trigger=200.0, R_trigger=2.0, trigger_kind="opening",
+             circuits={"3": 3, "4": 2, "even": 2, "odd": 3}, null_modes_before=0, null_modes_at=0,
+             null_modes_during=2, energy_contributions={"total_fit": {"imbalance": 70.0, "vkv": 10.0}},
+             beta_theory=0.5),
+    _summary(16, 2, "null_mode", t_trigger=300.0, R_trigger=None, trigger_kind="sliding"),
+    _summary(16, 3, "null_mode", t_trigger=float("nan"), trigger_kind="compound"),
+    _summary(16, 4, "ambushed", t_trigger=400.0, trigger_kind="sliding", H_initial=True),
+    _summary(16, 5, "unclassified"),
+    _summary(16, 6),
+]
+N32 = [_summary(32, s, "ambushed", t_trigger=10.0 * s) for s in range(3)] + [_summary(32, 9, "instability")]
+
+
+def _write(root, summaries, prefix=""):
+    for s in summaries:
+        d = root / f"{prefix}seed-{s['seed']:06d}"
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps(s))
+
+
+@pytest.fixture
+def folders(tmp_path):
+    _write(tmp_path / "e16", N16)
+    _write(tmp_path / "e32", N32)
+    return tmp_path
+
+
+def _wilson(k, n, conf=T.CONFIDENCE):
+    """The Wilson score interval written out (independent of scipy's)."""
+    z = norm.ppf(0.5 + conf / 2)
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return centre - half, centre + half
+
+
+def _row(rows, name):
+    (r,) = [r for r in rows if r.name == name]
+    return r
+
+
+def test_counts_intervals_and_means(folders):
+    rep = T.tabulate([str(folders / "e16"), str(folders / "e32")])
+    assert [g.n for g in rep.groups] == [16, 32]
+    g = rep.groups[0]
+    assert g.seeds == list(range(7)) and g.failures == 6 and g.analysed == 6
+    counts = {r.name: (r.count, r.total) for r in g.mechanisms}
+    assert counts == {"ambushed": (1, 6), "null_mode": (2, 6), "instability": (2, 6), "unclassified": (1, 6)}
+    for r in g.mechanisms:
+        assert (r.low, r.high) == pytest.approx(_wilson(r.count, r.total), abs=1e-9)
+        assert r.low < r.fraction < r.high
+    ins = _row(g.mechanisms, "instability")
+    assert ins.paper_count == 8 and ins.paper_total == 26 and ins.paper_fraction == pytest.approx(8 / 26)
+    assert ins.paper_inside is (ins.low <= 8 / 26 <= ins.high)
+    assert _row(g.mechanisms, "unclassified").paper_count is None
+    # t_trigger: 100, 200, 300, 400 (nan and absent ones missing)
+    t = _row(g.scalars, "t_trigger")
+    assert (t.mean, t.used, t.missing) == (250.0, 4, 3)
+    assert t.sd == pytest.approx(math.sqrt(sum((x - 250.0) ** 2 for x in (100, 200, 300, 400)) / 3))
+    assert (t.paper_mean, t.paper_sd) == (734, 436)
+    R = _row(g.scalars, "R_trigger")
+    assert (R.mean, R.used, R.missing) == (1.5, 2, 5) and R.sd == pytest.approx(math.sqrt(0.5))
+    H = _row(g.scalars, "H_initial")  # a bool is not a number
+    assert (H.mean, H.sd, H.used, H.missing, H.paper_mean) == (None, None, 0, 7, 6.3)
+    kinds = {r.name: r.count for r in g.kinds}
+    assert kinds == {"sliding": 3, "opening": 1, "closing": 0, "sticking": 0, "compound": 1}
+    assert _row(g.kinds, "sliding").total == 5 and _row(g.kinds, "sliding").paper_count == 13
+    c3 = _row(g.circuits, "3")
+    assert (c3.mean, c3.used, c3.missing, c3.paper_mean) == (2.0, 2, 5, 1.58)
+    assert _row(g.circuits, "odd").paper_mean == 3.35 and _row(g.circuits, "9").mean is None
+    assert [(r.name, r.mean) for r in g.null_modes] == [("before", 0.0), ("at", 0.5), ("during", 1.5)]
+    assert _row(g.null_modes, "at").paper_mean == 0.69
+    imb = _row(g.energy_total_fit, "imbalance")
+    assert (imb.mean, imb.used, imb.paper_mean, imb.paper_sd) == (80.0, 2, 93, 89)
+    assert _row(g.energy_total_fit, "beta").mean == pytest.approx(0.4)
+    assert _row(g.energy_best_fit, "imbalance").used == 0
+    g32 = rep.groups[1]
+    assert {r.name: r.count for r in g32.mechanisms}["ambushed"] == 3
+    assert _row(g32.mechanisms, "null_mode").paper_fraction == pytest.approx(1 / 19)
+    assert _row(g32.null_modes, "during").paper_mean == 0.32
+    assert _row(g32.scalars, "t_trigger").paper_mean is None  # the paper's means are for N = 16
+
+
+def test_text_and_json_output(folders, capsys, tmp_path):
+    assert main(["table", str(folders)]) == 0
+    text = capsys.readouterr().out
+    assert "=== N = 16: 7 packings, 6 with a detected failure, 6 with a trigger mechanism" in text
+    assert "=== N = 32: 4 packings" in text and "Wilson" in text
+    line = next(x for x in text.splitlines() if x.strip().startswith("t_trigger"))
+    assert "250.00 +- 129.10" in line and "734.00 +- 436.00" in line
+    assert "n/a" in next(x for x in text.splitlines() if x.strip().startswith("H_initial"))
+    assert main(["table", str(folders), "--json", "-"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d == json.loads(json.dumps(T.tabulate([str(folders)]).to_dict()))
+    assert d["groups"][0]["mechanisms"][0]["name"] == "ambushed"
+    path = tmp_path / "t.json"
+    assert main(["table", str(folders), "--json", str(path)]) == 0
+    assert json.loads(path.read_text())["groups"][1]["n"] == 32
+
+
+def test_unreadable_and_duplicate_summaries(folders, capsys):
+    bad = folders / "e16" / "seed-000099"
+    bad.mkdir()
+    (bad / "summary.json").write_text("{not json")
+    other = folders / "e16" / "seed-000098"
+    other.mkdir()
+    (other / "summary.json").write_text(json.dumps({"seed": 98}))
+    # the same folder twice, and a folder inside another given one, count once
+    rep = T.tabulate([str(folders), str(folders / "e16"), str(folders / "e16" / "seed-000000")])
+    assert len(rep.groups[0].seeds) == 7
+    assert sorted(os.path.basename(os.path.dirname(p)) for p, _ in rep.unreadable) == ["seed-000098",
+                                                                                       "seed-000099"]
+    assert main(["table", str(folders)]) == 0
+    assert "unreadable:" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda p: str(p / "nope"), "no such file or folder"),
+    (lambda p: (p / "empty").mkdir() or str(p / "empty"), "no readable summary.json"),
+])
+def test_bad_folders_are_one_line_errors(tmp_path, capsys, make, message):
+    assert main(["table", make(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and err[0].startswith("granfail table: error:")
+
+
+def test_json_target_is_checked_first(folders, capsys):
+    assert main(["table", str(folders), "--json", "/nonexistent/dir/t.json"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_wilson_interval_at_the_edges():
+    lo, hi = T.wilson_interval(0, 17)
+    assert lo == 0.0 and hi == pytest.approx(_wilson(0, 17)[1])
+    lo, hi = T.wilson_interval(17, 17)
+    assert hi == pytest.approx(1.0) and lo == pytest.approx(_wilson(17, 17)[0])
+
+
+def test_paper_values_table_ii_totals():
+    for n, row in PV.MECHANISM_COUNTS.items():
+        assert sum(row[m] for m in PV.MECHANISMS) == row["total"], n
+    assert sum(PV.STATUS_CHANGE_KINDS.values()) == PV.MECHANISM_COUNTS[16]["total"]
