@@ -4,8 +4,8 @@ others go on, bad arguments are refused before any work, and the ranks of
 mpirun share the seeds with the serial result.
 
 The runs are short N = 16 packings that stop at t_max before failing, so the
-tests do not depend on the trigger analysis (which runs only after a
-detected failure).
+tests do not depend on what the trigger analysis finds (there is no failure
+to analyse).
 """
 import json
 import os
@@ -21,7 +21,7 @@ FAST = ["preparation.compress_time=6", "preparation.settle_time=4", "loading.sna
         "loading.t_max=60"]
 CLI_FAST = [w for s in FAST for w in ("--set", s)] + ["--n", "16", "--quiet"]
 SEEDS = [0, 1, 2]
-VOLATILE = {"wall_time", "resumed"}  # the summary fields a resume may change
+VOLATILE = {"wall_time", "resumed", "trigger_analysis_time"}  # what a resume (or a rerun) may change
 
 
 def _summaries(out, seeds=SEEDS):
@@ -165,6 +165,33 @@ def test_trigger_run_is_called_for_a_failed_run_without_it(tmp_path, monkeypatch
     r = E.process_seed(E.make_config(16, sets=FAST), str(tmp_path), 0)
     assert r.status == "done" and calls == [str(folder)] and "instability" in r.message
     assert E.seed_state(str(folder)) == "done"
+
+
+def test_without_trigger_run_a_failed_run_is_done_but_untriggered(tmp_path, monkeypatch):
+    import granfail.api as api
+    monkeypatch.delattr(api, "trigger_run", raising=False)
+    folder = tmp_path / "seed-000004"
+    folder.mkdir()
+    (folder / "summary.json").write_text(json.dumps({"n": 16, "seed": 4, "failure_detected": True}))
+    rep = E.run_ensemble(E.make_config(16, sets=FAST), [4], str(tmp_path))
+    assert rep.done == [4] and rep.untriggered == [4] and rep.exit_status == 0
+    assert [r.status for r in rep.ran] == ["done"]
+
+
+def test_a_failing_trigger_analysis_is_recorded_and_keeps_the_run(tmp_path, monkeypatch):
+    import granfail.api as api
+    folder = tmp_path / "seed-000005"
+    folder.mkdir()
+    summary = {"n": 16, "seed": 5, "failure_detected": True}
+    (folder / "summary.json").write_text(json.dumps(summary))
+
+    def broken(path):
+        raise ValueError("no snapshot before the failure")
+
+    monkeypatch.setattr(api, "trigger_run", broken, raising=False)
+    rep = E.run_ensemble(E.make_config(16, sets=FAST), [5], str(tmp_path))
+    assert rep.failed == [{"seed": 5, "error": "ValueError: no snapshot before the failure"}]
+    assert rep.exit_status == 1 and json.loads((folder / "summary.json").read_text()) == summary
 
 
 # ---------------------------------------------------------------------------- bad arguments

@@ -153,17 +153,18 @@ def _read_json(path: str):
 
 
 def seed_state(folder: str) -> str:
-    """``done`` (summary with the trigger analysis, or no failure to analyse),
-    ``untriggered`` (summary of a failed run without the trigger analysis),
-    ``failed`` (error.json), ``partial`` (begun), or ``absent``."""
+    """``failed`` (error.json), ``done`` (summary with the trigger analysis, or no failure to analyse),
+    ``untriggered`` (summary of a failed run without the trigger analysis:
+    the installed granfail has no ``granfail.api.trigger_run``), ``partial``
+    (begun), or ``absent``."""
     from .api import SUMMARY_NAME
+    if os.path.exists(os.path.join(folder, ERROR_FILE)):
+        return "failed"
     s = _read_json(os.path.join(folder, SUMMARY_NAME))
     if isinstance(s, dict):
         if "trigger_mechanism" in s or s.get("failure_detected") is False:
             return "done"
         return "untriggered"
-    if os.path.exists(os.path.join(folder, ERROR_FILE)):
-        return "failed"
     if os.path.exists(os.path.join(folder, "run.h5")) or os.path.isdir(os.path.join(folder, "run.h5.segments")):
         return "partial"
     return "absent"
@@ -195,14 +196,21 @@ def _dem(cfg: EnsembleConfig, seed: int, folder: str, interrupt) -> dict:
     if os.path.isdir(segments_dir(run_path)):
         with RunFile(run_path, prefer_segments=True) as rf:
             resumable = rf.finished or ("t_start" in rf.meta and rf.n_segments > 0)
+    # the trigger analysis is a step of its own (_trigger): a run whose analysis fails keeps its DEM results
+    kw = {"trigger": None} if _accepts(run_to_folder, "trigger") else {}
     if resumable:
-        outcome = resume_run(folder, interrupt=interrupt)
+        outcome = resume_run(folder, interrupt=interrupt, **kw)
     else:  # nothing there, or stopped during the preparation (which has no checkpoint)
         params, prep, loading = cfg.build(seed)
-        outcome = run_to_folder(params, prep, loading, folder, overwrite=True, interrupt=interrupt)
+        outcome = run_to_folder(params, prep, loading, folder, overwrite=True, interrupt=interrupt, **kw)
     if not os.path.exists(summary_path):  # resume_run leaves a finished run's files as they are
         write_json_atomic(summary_path, outcome.summary)
     return outcome.summary
+
+
+def _accepts(fn, name: str) -> bool:
+    import inspect
+    return name in inspect.signature(fn).parameters
 
 
 def _petsc_on_own_rank(comm) -> None:
@@ -219,15 +227,16 @@ def _petsc_on_own_rank(comm) -> None:
     _petsc.init(["granfail"])  # adopts the running PETSc (and starts SLEPc on it)
 
 
-def _trigger(folder: str, summary: dict, comm) -> dict:
-    """Add the trigger analysis to a failed run's summary when the installed
-    granfail has ``granfail.api.trigger_run`` (it rewrites summary.json)."""
+def _trigger(folder: str, summary: dict) -> dict:
+    """Add the trigger analysis to the run's summary when the installed
+    granfail has ``granfail.api.trigger_run`` (it rewrites summary.json). It
+    runs on this process alone, with the same solvers as a serial run, so
+    that the ranks of an MPI ensemble agree with a serial one."""
     from . import api
     from .api import SUMMARY_NAME
     trigger_run = getattr(api, "trigger_run", None)
-    if trigger_run is None or not summary.get("failure_detected") or "trigger_mechanism" in summary:
+    if trigger_run is None or "trigger_mechanism" in summary:
         return summary
-    _petsc_on_own_rank(comm)
     trigger_run(folder)
     return _read_json(os.path.join(folder, SUMMARY_NAME)) or summary
 
@@ -241,7 +250,7 @@ def _record_error(folder: str, seed: int, rank: int, exc: BaseException) -> str:
     return line
 
 
-def process_seed(cfg: EnsembleConfig, out: str, seed: int, rank: int = 0, comm=None, interrupt=None) -> SeedResult:
+def process_seed(cfg: EnsembleConfig, out: str, seed: int, rank: int = 0, interrupt=None) -> SeedResult:
     """Claim one seed and bring it to done (or record why not)."""
     from .protocols import Interrupted
     from .recording import RunLock, RunLockedError
@@ -259,7 +268,7 @@ def process_seed(cfg: EnsembleConfig, out: str, seed: int, rank: int = 0, comm=N
         if os.path.exists(err):
             os.unlink(err)  # tried again now
         try:
-            summary = _trigger(folder, _dem(cfg, seed, folder, interrupt), comm)
+            summary = _trigger(folder, _dem(cfg, seed, folder, interrupt))
         except Interrupted as e:
             return SeedResult(seed, "interrupted", rank, time.perf_counter() - t0, str(e))
         except Exception as e:  # one seed's failure must not stop the others
@@ -435,12 +444,13 @@ def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, 
         error = comm.bcast(error, root=0)
     if error is not None:
         raise EnsembleError(error)
+    _petsc_on_own_rank(comm)
     progress = _Progress(rep, quiet) if rank == 0 else None
     mine: list[SeedResult] = []
     for seed in rep.seeds:
         if interrupt is not None and interrupt():
             break
-        r = process_seed(cfg, out, seed, rank, comm, interrupt)
+        r = process_seed(cfg, out, seed, rank, interrupt)
         mine.append(r)
         if progress is not None:
             progress(r)
