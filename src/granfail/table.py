@@ -40,7 +40,7 @@ __all__ = ["register", "TableError", "TableReport", "GroupTable", "CountRow", "M
 CONFIDENCE = 0.6827
 SUMMARY = "summary.json"
 KINDS = ("sliding", "opening", "closing", "sticking", "compound")
-CIRCUIT_KEYS = ("3", "4", "5", "6", "7", "8", "9", "even", "odd")
+CIRCUIT_KEYS = ("3", "4", "5", "6", "7", "8", "9", ">9", "even", "odd")
 ENERGY_KEYS = ("imbalance", "load", "vkv", "geometric", "sum")
 SCALAR_KEYS = ("t_trigger", "R_trigger", "H_initial", "H_before", "H_at", "H_after", "beta_total_fit",
                "beta_theory", "beta_best_fit", "nf_dot_nv")
