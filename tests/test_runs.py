@@ -29,7 +29,7 @@ PARAMS = gf.SceneParams(n=16, seed=0)
 CLI_FAST = ["--n", "16", "--seed", "0", "--set", "preparation.compress_time=6", "--set",
             "preparation.settle_time=4", "--set", "loading.rate=0.0128", "--set", "loading.tail=3",
             "--set", "loading.snapshot_interval=10", "--quiet", "--no-plot"]
-VOLATILE = {"wall_time", "resumed"}  # the only summary fields a resume may change
+VOLATILE = {"wall_time", "resumed", "trigger_analysis_time"}  # the only summary fields a resume may change
 
 
 @pytest.fixture(scope="module")

@@ -13,10 +13,13 @@ from .protocols import (LoadingProtocol, LoadInterrupted, LoadResult, Preparatio
 from .recording import RunFileError, RunLock, RunWriter, assemble, segments_dir, write_json_atomic
 from .runfile import RunFile, resolve_run_path, run_summary
 from .config import loading_protocol_from_dict
+from .trigger.analysis import TriggerOptions, TriggerReport, analyse_run
 
-__all__ = ["Scene", "RunOutcome", "run_to_folder", "resume_run", "check_memory", "SUMMARY_NAME"]
+__all__ = ["Scene", "RunOutcome", "run_to_folder", "resume_run", "trigger_run", "check_memory", "SUMMARY_NAME",
+           "TRIGGER_NAME", "TriggerOptions", "TriggerReport"]
 
 SUMMARY_NAME = "summary.json"
+TRIGGER_NAME = "trigger.json"
 
 
 def available_memory() -> int | None:
@@ -48,6 +51,7 @@ class RunOutcome:
     result: LoadResult | None = field(default=None, repr=False)  # None: the run was finished already
     preparation: PreparationReport | None = field(default=None, repr=False)
     was_finished: bool = False  # resume_run found the run finished and left it as it was
+    trigger: TriggerReport | None = field(default=None, repr=False)  # None: not analysed
 
 
 def _finish(writer: RunWriter, run_path: str, t_wall: float) -> dict:
@@ -58,9 +62,48 @@ def _finish(writer: RunWriter, run_path: str, t_wall: float) -> dict:
     return summary
 
 
+def trigger_run(path: str, options: TriggerOptions | None = None, progress=None, comm=None) -> TriggerReport:
+    """The trigger analysis (:func:`granfail.trigger.analysis.analyse_run`) of
+    the finished run at ``path`` (its folder or run.h5), written next to it:
+    the full report as trigger.json, its summary keys merged into
+    summary.json (both atomically). A solve that fails (a RuntimeError of
+    the spectrum or pseudoinverse) is recorded as ``trigger_mechanism =
+    "unclassified"`` with the error as the reason, not raised: the run stays
+    usable and the others of an ensemble go on."""
+    run_path = resolve_run_path(path)
+    folder = os.path.dirname(os.path.abspath(run_path))
+    options = TriggerOptions() if options is None else options
+    try:
+        rep = analyse_run(run_path, options, progress=progress, comm=comm)
+    except RuntimeError as e:
+        rep = TriggerReport(status="error", reason=f"the trigger analysis failed: {e}")
+    write_json_atomic(os.path.join(folder, TRIGGER_NAME), rep.to_dict())
+    summary_path = os.path.join(folder, SUMMARY_NAME)
+    if os.path.exists(summary_path):
+        with open(summary_path) as fh:
+            summary = json.load(fh)
+    else:
+        with RunFile(run_path) as rf:
+            summary = run_summary(rf, 0.0)
+    summary.update(rep.summary())
+    write_json_atomic(summary_path, summary)
+    return rep
+
+
+def _with_trigger(outcome: "RunOutcome", trigger: TriggerOptions | None, progress=None) -> "RunOutcome":
+    if trigger is not None:
+        outcome.trigger = trigger_run(outcome.run_path, trigger, progress=progress)
+        with open(os.path.join(os.path.dirname(os.path.abspath(outcome.run_path)), SUMMARY_NAME)) as fh:
+            outcome.summary = json.load(fh)
+    return outcome
+
+
 def run_to_folder(params: SceneParams, preparation: PreparationProtocol, loading: LoadingProtocol, out: str,
-                  overwrite: bool = False, progress=None, prep_progress=None, interrupt=None) -> RunOutcome:
-    """Prepare and load one packing into ``out/run.h5`` and ``out/summary.json``.
+                  overwrite: bool = False, progress=None, prep_progress=None, interrupt=None,
+                  trigger: TriggerOptions | None = TriggerOptions(), trigger_progress=None) -> RunOutcome:
+    """Prepare and load one packing into ``out/run.h5`` and ``out/summary.json``,
+    then (unless ``trigger`` is None) analyse its trigger into
+    ``out/trigger.json`` and the summary (:func:`trigger_run`).
 
     Refuses (before any work) a folder that holds a run unless ``overwrite``,
     and a folder another process is writing to. ``interrupt`` (a callable)
@@ -86,13 +129,16 @@ def run_to_folder(params: SceneParams, preparation: PreparationProtocol, loading
         if not complete:
             writer.close(complete=False)
     summary = _finish(writer, run_path, t_wall)
-    return RunOutcome(run_path=run_path, summary=summary, result=result, preparation=report)
+    return _with_trigger(RunOutcome(run_path=run_path, summary=summary, result=result, preparation=report),
+                         trigger, trigger_progress)
 
 
-def resume_run(path: str, progress=None, interrupt=None) -> RunOutcome:
+def resume_run(path: str, progress=None, interrupt=None, trigger: TriggerOptions | None = TriggerOptions(),
+               trigger_progress=None) -> RunOutcome:
     """Continue an unfinished run (its folder or run file) from its last
-    checkpoint, in place; the outcome is the uninterrupted run's. A finished
-    run is left as it is (``result`` None)."""
+    checkpoint, in place; the outcome is the uninterrupted run's, trigger
+    analysis included (unless ``trigger`` is None). A finished run is left
+    as it is (``result`` None); if it was never analysed, its trigger is."""
     t_wall = time.perf_counter()
     run_path = resolve_run_path(path)
     seg = segments_dir(run_path)
@@ -101,10 +147,16 @@ def resume_run(path: str, progress=None, interrupt=None) -> RunOutcome:
             summary_path = os.path.join(os.path.dirname(os.path.abspath(run_path)), SUMMARY_NAME)
             with RunFile(run_path) as rf:
                 summary = run_summary(rf, 0.0)
-            if os.path.exists(summary_path):  # keep the original's wall time
+            if os.path.exists(summary_path):  # keep the original's wall time and analysis
                 with open(summary_path) as fh:
-                    summary["wall_time"] = json.load(fh).get("wall_time", 0.0)
-            return RunOutcome(run_path=run_path, summary=summary, was_finished=True)
+                    old = json.load(fh)
+                summary["wall_time"] = old.get("wall_time", 0.0)
+                summary.update({k: v for k, v in old.items() if k not in summary})
+            done = RunOutcome(run_path=run_path, summary=summary, was_finished=True)
+            if "trigger_mechanism" in summary or trigger is None:
+                return done
+            write_json_atomic(summary_path, summary)
+            return _with_trigger(done, trigger, trigger_progress)
         raise RunFileError(f"{path}: no run there to resume")
     with RunFile(run_path, prefer_segments=True) as rf:
         finished = rf.finished
@@ -115,7 +167,7 @@ def resume_run(path: str, progress=None, interrupt=None) -> RunOutcome:
         with RunFile(run_path) as rf:
             summary = run_summary(rf, time.perf_counter() - t_wall)
         write_json_atomic(os.path.join(os.path.dirname(os.path.abspath(run_path)), SUMMARY_NAME), summary)
-        return RunOutcome(run_path=run_path, summary=summary)
+        return _with_trigger(RunOutcome(run_path=run_path, summary=summary), trigger, trigger_progress)
     if not started:
         raise RunFileError(f"{path}: the run was stopped before its first checkpoint (during the preparation); "
                            "there is nothing to resume: run it again with --overwrite")
@@ -133,7 +185,7 @@ def resume_run(path: str, progress=None, interrupt=None) -> RunOutcome:
         if not complete:
             writer.close(complete=False)
     summary = _finish(writer, run_path, t_wall)
-    return RunOutcome(run_path=run_path, summary=summary, result=result)
+    return _with_trigger(RunOutcome(run_path=run_path, summary=summary, result=result), trigger, trigger_progress)
 
 
 class Scene:

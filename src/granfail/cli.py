@@ -28,7 +28,7 @@ import time
 
 __all__ = ["main", "CLIError"]
 
-PETSC_COMMANDS = {"analyze", ("bench", "svd")}
+PETSC_COMMANDS = {"analyze", "trigger", ("bench", "svd")}
 
 
 class CLIError(Exception):
@@ -233,8 +233,48 @@ def _outputs(args, outcome, wall):
                    f"{s['events']} events, {s['steps']} steps, {wall:.1f} s")
     else:
         _say(args, f"no failure detected ({s['stopped_because']}); {s['events']} events, {wall:.1f} s")
+    if outcome.trigger is not None:
+        _say(args, _trigger_line(outcome.trigger))
     _say(args, f"wrote {outcome.run_path} and {os.path.join(os.path.dirname(outcome.run_path), 'summary.json')}")
     emit_json(args.json, s)
+
+
+def _trigger_line(rep) -> str:
+    if rep.status != "ok":
+        return f"trigger: none ({rep.reason})"
+    ch = ", ".join(f"{c.i}-{c.j if c.j >= 0 else 'wall' + str(-c.j - 1)} {c.old}->{c.new}" for c in rep.changes)
+    return (f"trigger at loading time {rep.t_trigger:.4f} (R = {rep.R_trigger:.4f}): {rep.kind} [{ch}]; "
+            f"mechanism {rep.mechanism} ({rep.reason}); beta = {rep.beta_total_fit:.3g} (total fit), "
+            f"{rep.beta_theory:.3g} (Eq. 28); {rep.wall_time:.1f} s")
+
+
+def _trigger_options(args):
+    from .api import TriggerOptions
+    return None if getattr(args, "no_trigger", False) else TriggerOptions()
+
+
+def cmd_trigger(args) -> int:
+    """(Re)do the trigger analysis of a finished run without rerunning the
+    DEM: replay the failure window from a snapshot, find and classify the
+    trigger, the Eq. 28 budget; writes trigger.json and the trigger keys of
+    summary.json beside the run, and trigger.png unless --no-plot."""
+    from .api import TriggerOptions, trigger_run
+    from .runfile import RunFile, resolve_run_path
+    check_json_target(args.json)
+    run_path = resolve_run_path(args.run)
+    with RunFile(run_path) as rf:
+        if not rf.finished:
+            raise CLIError(f"{args.run}: the run is not finished (granfail resume {args.run} continues it)")
+    rep = trigger_run(run_path, TriggerOptions(), progress=None if args.quiet else (lambda m: _say(args, m)))
+    _say(args, _trigger_line(rep))
+    if not args.no_plot and rep.status == "ok":
+        try:
+            from .trigger_figures import plot_trigger_file
+            _say(args, f"figure: {plot_trigger_file(run_path, rep)}")
+        except (ImportError, OSError, ValueError) as e:
+            _say(args, f"warning: trigger.png not drawn ({e})")
+    emit_json(args.json, rep.summary())
+    return 0
 
 
 def cmd_run(args) -> int:
@@ -260,7 +300,8 @@ def cmd_run(args) -> int:
     with StopRequest() as stop:
         try:
             outcome = run_to_folder(params, prep, loading, out, overwrite=args.overwrite,
-                                    progress=bar, prep_progress=pprog, interrupt=stop)
+                                    progress=bar, prep_progress=pprog, interrupt=stop,
+                                    trigger=_trigger_options(args))
         except LoadInterrupted as e:
             bar.close()
             print(f"granfail run: stopped by signal {stop.signal}; checkpoint at loading time "
@@ -290,7 +331,7 @@ def cmd_resume(args) -> int:
     bar = LoadBar(args.quiet, "resume")
     with StopRequest() as stop:
         try:
-            outcome = resume_run(args.run, progress=bar, interrupt=stop)
+            outcome = resume_run(args.run, progress=bar, interrupt=stop, trigger=_trigger_options(args))
         except LoadInterrupted as e:
             bar.close()
             print(f"granfail resume: stopped by signal {stop.signal}; checkpoint at loading time "
@@ -387,6 +428,8 @@ def build_parser():
     r.add_argument("--overwrite", action="store_true", help="replace a run (finished or not) in --out")
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.add_argument("--no-plot", action="store_true", help="do not draw run.png")
+    r.add_argument("--no-trigger", action="store_true", help="skip the trigger analysis (granfail trigger does "
+                                                              "it later)")
     add_json(r, "the summary")
     r.set_defaults(func=cmd_run)
 
@@ -395,8 +438,17 @@ def build_parser():
     rs.add_argument("run", metavar="RUN", help="run folder (or its run.h5)")
     rs.add_argument("--quiet", action="store_true", help="no progress output")
     rs.add_argument("--no-plot", action="store_true", help="do not draw run.png")
+    rs.add_argument("--no-trigger", action="store_true", help="skip the trigger analysis")
     add_json(rs, "the summary")
     rs.set_defaults(func=cmd_resume)
+
+    tr = sub.add_parser("trigger", help="find and classify the trigger of a finished run (no DEM rerun)",
+                        description=cmd_trigger.__doc__)
+    tr.add_argument("run", metavar="RUN", help="run folder (or its run.h5)")
+    tr.add_argument("--quiet", action="store_true", help="no progress output")
+    tr.add_argument("--no-plot", action="store_true", help="do not draw trigger.png")
+    add_json(tr, "the trigger keys of the summary")
+    tr.set_defaults(func=cmd_trigger)
 
     from . import analyze
     analyze.register(sub)
@@ -443,7 +495,7 @@ def main(argv=None) -> int:
     try:
         ours, petsc = split_petsc_args(argv)
         if petsc and key not in PETSC_COMMANDS:
-            raise CLIError(f"{petsc[0]}: PETSc options are accepted only by granfail analyze and granfail "
+            raise CLIError(f"{petsc[0]}: PETSc options are accepted only by granfail analyze, trigger and "
                            "bench svd")
         if petsc:
             from . import _petsc
@@ -453,7 +505,7 @@ def main(argv=None) -> int:
                 raise CLIError(str(e)) from None
         args = build_parser().parse_args(ours)
         rc = int(args.func(args) or 0)
-        if petsc and key == ("bench", "svd"):
+        if petsc and key in (("bench", "svd"), "trigger"):
             from .analyze import _unused_project_options
             unused = _unused_project_options()
             if unused:

@@ -5,7 +5,8 @@ import json
 import os
 import sys
 
-__all__ = ["JSONTargetError", "json_default", "write_bytes_atomic", "write_json_atomic", "emit_json", "check_json_target"]
+__all__ = ["JSONTargetError", "json_default", "strict", "dumps", "write_bytes_atomic", "write_json_atomic", "emit_json",
+           "check_json_target"]
 
 
 class JSONTargetError(ValueError):
@@ -55,9 +56,34 @@ def write_bytes_atomic(path: str, data) -> None:
         os.close(fd)
 
 
+def strict(obj):
+    """``obj`` with every NaN or infinity replaced by None (null), so the
+    files are standard JSON that any parser reads; numpy values and objects
+    with ``to_dict`` are converted as :func:`json_default` does."""
+    import math
+    import numpy as np
+    if isinstance(obj, dict):
+        return {k: strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return strict(obj.tolist())
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, (np.integer, np.bool_)) or hasattr(obj, "to_dict"):
+        return strict(json_default(obj))
+    return obj
+
+
+def dumps(obj) -> str:
+    """Strict, indented JSON text of ``obj`` (see :func:`strict`)."""
+    return json.dumps(strict(obj), indent=2, default=json_default, allow_nan=False) + "\n"
+
+
 def write_json_atomic(path: str, obj) -> None:
-    """Write JSON atomically (see :func:`write_bytes_atomic`)."""
-    text = json.dumps(obj, indent=2, default=json_default) + "\n"
+    """Write JSON atomically (see :func:`write_bytes_atomic`); NaN and
+    infinities are written as null."""
+    text = dumps(obj)
     try:
         write_bytes_atomic(path, text.encode())
     except OSError as e:
@@ -80,7 +106,7 @@ def emit_json(target: str | None, obj) -> None:
     if target is None:
         return
     if target == "-":
-        sys.stdout.write(json.dumps(obj, indent=2, default=json_default) + "\n")
+        sys.stdout.write(dumps(obj))
         sys.stdout.flush()
         return
     write_json_atomic(target, obj)

@@ -42,7 +42,7 @@ from ..stiffness import hyperstaticity
 from .budget import contributions
 from .classify import ClassifyCriterion, LaterChange, classify
 from .energy import best_fit, total_fit
-from .onset import OnsetCriterion, find_onset, trigger_events
+from .onset import OnsetCriterion, find_onset, failure_crossings, trigger_events
 from .probe import DENSE_LIMIT, Probe, overlap_with, probe_state
 from .replay import Replay
 
@@ -56,7 +56,12 @@ class TriggerOptions:
     Times are in time units of the run. ``fine_interval`` is rounded to a
     whole number of steps. ``best_window`` is the number of fine samples of
     the best fit (Sec. V G 1: 15). ``budget_points`` caps the probes per fit
-    window (evenly spread over its samples).
+    window (evenly spread over its samples). ``max_delay``: the longest
+    time from the last status change to the start of the rise for that
+    change to count as the trigger (about ten vibration periods of a
+    contact); when the rise starts later, no change triggered it (the
+    packing crept into it): ``t_trigger`` is then the onset itself, the kind
+    ``none``, and the probes before and after are the state at the onset.
     """
 
     onset: OnsetCriterion = field(default_factory=OnsetCriterion)
@@ -74,10 +79,11 @@ class TriggerOptions:
     best_window: int = 15
     budget_points: int = 30
     dense_limit: int = DENSE_LIMIT
+    max_delay: float = 0.5
 
     def __post_init__(self):
         for k in ("fine_interval", "fine_before", "fine_after", "follow_interval", "table_offset",
-                  "series_interval", "total_duration"):
+                  "series_interval", "total_duration", "max_delay"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{k}={v!r}: must be a finite number > 0")
@@ -166,6 +172,8 @@ class TriggerReport:
     budget: dict = field(default_factory=dict, repr=False)
     wall_time: float = 0.0
     replay_steps: int = 0
+    state_before: object = field(default=None, repr=False)   # States for figures (not in to_dict)
+    state_during: object = field(default=None, repr=False)
 
     @property
     def beta_theory(self) -> float:
@@ -200,6 +208,22 @@ class TriggerReport:
             "nf_dot_nv": num(self.before.nf_dot_nv if self.before else math.nan),
             "trigger_analysis_time": self.wall_time,
         }
+
+
+    def to_dict(self) -> dict:
+        """Everything, JSON-ready: the summary keys, then the details
+        (onset, fits, the probes, the series around the trigger, the budget
+        probes and the replayed E_kin)."""
+        def probe(p):
+            return None if p is None else {k: getattr(p, k) for k in ("ok", "why") + Probe.SCALARS}
+        d = {"status": self.status, **self.summary(), "t_failure": self.t_failure,
+             "max_overlap": self.max_overlap, "replay_steps": self.replay_steps,
+             "onset": self.onset, "fits": self.fits,
+             "changes": [asdict(c) for c in self.changes],
+             "probes": {"before": probe(self.before), "after": probe(self.after),
+                        **{f"table_{k}": probe(v) for k, v in self.table.items()}},
+             "circuits_detail": self.circuits, "series": self.series, "budget": self.budget, "fine": self.fine}
+        return d
 
 
 def _probe_series(probes: list, t_trigger: float) -> dict:
@@ -245,6 +269,8 @@ class _Analysis:
         tf = rf.failure_time
         if tf is None:
             return TriggerReport(status="no-failure", reason="no failure detected in the run")
+        ser = rf.series
+        tf = min(tf, self.first_failure(ser))
         snap = rf.snapshot_before(tf - o.fine_before)
         if snap is None:
             snap = rf.snapshot_before(tf)
@@ -253,7 +279,6 @@ class _Analysis:
         self.progress(f"replaying from loading time {snap[1]:.6g}")
         every = max(1, int(round(o.fine_interval / self.dt)))
         fs = rp.fine_series(tf - o.fine_before, tf + o.fine_after, every)
-        ser = rf.series
         keep = ser["time"] < fs.time[0] - 1e-12
         t = np.concatenate([ser["time"][keep], fs.time])
         e = np.concatenate([ser["ekin"][keep], fs.ekin])
@@ -268,29 +293,44 @@ class _Analysis:
             rep.status = f"no-onset: {onset.status}" if not onset.ok else f"no-trigger: {trig.status}"
             rep.reason = rep.status
             return rep
-        comp = list(trig.compound)
-        rep.changes = [self.change(ev, k) for k in comp]
-        rep.kind = "compound" if len(comp) > 1 else rep.changes[0].kind
-        rep.t_trigger = trig.t_trigger
-        rep.R_trigger = (loading_force(self.params, self.proto, trig.t_trigger) - self.params.f0) / self.params.f0
-        first_step = min(c.step for c in rep.changes)
-        last_step = max(c.step for c in rep.changes)
+        if trig.delay <= o.max_delay:
+            comp = list(trig.compound)
+            rep.changes = [self.change(ev, k) for k in comp]
+            rep.kind = "compound" if len(comp) > 1 else rep.changes[0].kind
+            rep.t_trigger = trig.t_trigger
+            first_step = min(c.step for c in rep.changes)
+            last_step = max(c.step for c in rep.changes)
+        else:
+            # no status change starts the rise: the packing creeps into it (gradual loss of stability)
+            comp, rep.kind = [], "none"
+            rep.t_trigger = onset.t_onset
+            first_step = last_step = rp.step_of(onset.t_onset) + 1
+            rep.reason = f"the last status change is {trig.delay:.3g} before the rise; "
+        tt = rep.t_trigger
+        rep.R_trigger = (loading_force(self.params, self.proto, tt) - self.params.f0) / self.params.f0
+        need = min([c.t for c in rep.changes] + [tt]) - max(o.table_offset, o.series_before) - 2 * self.dt
+        if rp.step_of(need) < rp.start_step:  # the rise began before the replayed window: start earlier
+            snap = rf.snapshot_before(need) or rf.snapshot_info()[0][:1] + (0.0, "start")
+            self.replay = rp = Replay(rf.snapshot(snap[0]), self.params, self.proto, self.t_start,
+                                      anchor_interval=0.25)
         self.progress("probing the trigger")
         rep.before = self.probe(rp.state_at(first_step - 1), spectrum=True)
         after_state = rp.state_at(last_step)
         rep.after = self.probe(after_state, spectrum=True)
-        tt = trig.t_trigger
         s_m, s_p = rp.states_at([rp.step_of(tt - o.table_offset), rp.step_of(tt + o.table_offset)])
         rep.table = {"before": self.probe(s_m, spectrum=True), "during": self.probe(s_p, spectrum=True)}
+        rep.state_during = s_p
         during, overlaps = self.follow(rep.after, last_step)
         self.fit(rep)
         m = classify(rep.before, rep.after, during, overlaps, [], exponential_rate=rep.beta_total_fit,
                      criterion=o.rules)
         if m.mechanism == "unclassified" and m.reason.startswith("stable after the trigger"):
-            later = self.later_changes(ev, te, comp, tt, onset.t_failure)
+            # the rise goes on past the 100x crossing: look for the second change up to its end
+            fit_end = rep.fits.get("total_fit", {}).get("t_to", onset.t_failure)
+            later = self.later_changes(ev, te, comp, tt, max(onset.t_failure, fit_end))
             m = classify(rep.before, rep.after, during, overlaps, later, exponential_rate=rep.beta_total_fit,
                          criterion=o.rules)
-        rep.mechanism, rep.reason, rep.max_overlap = m.mechanism, m.reason, m.max_overlap
+        rep.mechanism, rep.reason, rep.max_overlap = m.mechanism, rep.reason + m.reason, m.max_overlap
         if m.second_event >= 0:
             rep.second_change, rep.second_mechanism = self.change(ev, m.second_event), m.second_mechanism
         self.progress("energy budget and series")
@@ -298,13 +338,27 @@ class _Analysis:
         grid = np.arange(tt - o.series_before, tt + o.series_after + 1e-9, o.series_interval)
         grid = grid[grid >= rp.loading_time(rp.start_step)]
         rep.series = _probe_series([self.probe(s) for s in rp.states_at([rp.step_of(x) for x in grid])], tt)
-        before_state = rp.state_at(first_step - 1)
+        rep.state_before = before_state = rp.state_at(first_step - 1)
         net = contact_network(before_state)
         rep.circuits = network_circuits(net, rattlers=rp_rattlers(net)).to_dict()
         start = rf.snapshot(rf.snapshot_names()[0])
         rep.H_initial = float(hyperstaticity(contact_network(start), law=self.params.contact, max_dense=0)["H"])
         rep.replay_steps = rp.steps_advanced
         return rep
+
+    def first_failure(self, ser) -> float:
+        """The first crossing of the onset criterion in the coarse series that
+        the deviatoric strain confirms as the loading protocol does (a jump of
+        more than ``strain_jump`` within ``confirm_window``). The protocol's
+        detector measures its background differently and may confirm a
+        failure that starts as a staircase of bumps only at a later bump."""
+        crit = self.proto.failure
+        t, eps = ser["time"], ser["eps_d"]
+        for k in failure_crossings(t, ser["ekin"], self.o.onset):
+            win = (t >= t[k]) & (t <= t[k] + crit.confirm_window)
+            if np.max(np.abs(eps[win] - eps[k])) > crit.strain_jump:
+                return float(t[k])
+        return math.inf
 
     def follow(self, after: Probe, step: int, points: int | None = None):
         """Probes of the motion through follow_time after ``step``, and their
@@ -332,7 +386,7 @@ class _Analysis:
 
     def fit(self, rep: TriggerReport) -> None:
         o = self.o
-        ft, fe = rep.fine["t"], rep.fine["ekin"]
+        ft, fe = self.t, self.e  # coarse before the replayed window, fine in it
         for name, fn in (("total_fit", lambda: total_fit(ft, fe, rep.t_trigger, o.total_start_factor,
                                                           o.total_duration)),
                          ("best_fit", lambda: best_fit(ft, fe, rep.t_trigger, window=o.best_window,

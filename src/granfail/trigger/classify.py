@@ -21,9 +21,12 @@ Rules, in this order (every threshold is a field of :class:`ClassifyCriterion`):
 2. **instability** (Sec. V A, Eqs. 20, 24): just after the trigger
    ``v_th k v_th < 0``, or ``v_th k v_th > 0`` but ``v_th k_tot v_th < 0``
    (the geometric stiffness outweighs the mechanical one), and the DEM's
-   motion follows: in at least ``follow_fraction`` of the ``during`` probes
-   the corresponding form of the actual velocity (``vkv``, resp.
-   ``v k_tot v``) is negative.
+   motion follows: within ``follow_time`` the same form of the actual
+   velocity (``vkv/vv``, resp. ``v k_tot v/vv``) becomes negative, or moves
+   at least ``follow_fraction`` of the way from its value just after the
+   trigger to the quasi-static prediction (the grains have inertia: their
+   velocity turns toward the unstable direction over a few vibration
+   periods, and later status changes may interrupt it).
 3. **ambushed** (Sec. V C, Fig. 15): the packing is still stable just after
    the trigger (both forms positive, no new nontrivial null mode), the
    kinetic energy starts its rise slower than exponentially (its log-rate
@@ -139,10 +142,15 @@ def _instability_rule(after: Probe, during, c: ClassifyCriterion):
     vals = [getattr(p, form) for p in during if p.ok and _finite(getattr(p, form))]
     if not vals:
         return False, f"{label}, but no probe of the motion after it"
-    frac = float(np.mean(np.array(vals) < 0))
-    if frac < c.follow_fraction:
-        return False, f"{label}, but the motion does not follow ({frac:.0%} of the probes negative)"
-    return True, f"{label}; the motion follows ({frac:.0%} of the probes negative)"
+    lowest = min(vals)
+    target = k if form == "vkv_over_vv" else kt
+    start = getattr(after, form)
+    if lowest < 0:
+        return True, f"{label}; the motion follows ({form.split('_')[0]} < 0 within {c.follow_time:g})"
+    moved = (start - lowest) / (start - target) if _finite(start) and start > target else 0.0
+    if moved >= c.follow_fraction:
+        return True, f"{label}; the motion follows ({moved:.0%} of the way to the prediction)"
+    return False, f"{label}, but the motion does not follow ({moved:.0%} of the way to the prediction)"
 
 
 def _unstable(before: Probe, after: Probe, during, overlaps, c):

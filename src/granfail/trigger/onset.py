@@ -63,7 +63,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-__all__ = ["OnsetCriterion", "Onset", "TriggerEvents", "find_onset", "trigger_events"]
+__all__ = ["OnsetCriterion", "Onset", "TriggerEvents", "find_onset", "trigger_events", "failure_crossings"]
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,7 @@ class OnsetCriterion:
     background_window: float = 20.0
     background_gap: float = 2.0
     background_factor: float = 2.0
-    rise_rate: float = 0.5
+    rise_rate: float = 2.0
     min_background_points: int = 5
     lag: float = 0.0
     compound_window: float = 0.05
@@ -265,3 +265,25 @@ def trigger_events(onset: Onset, event_times, criterion: OnsetCriterion | None =
     comp = comp[np.lexsort((comp, te[comp]))]
     return TriggerEvents(status="ok", index=index, t_trigger=t_trig, compound=tuple(int(k) for k in comp) + (index,),
                          delay=onset.t_rise - t_trig)
+
+
+def failure_crossings(t, ekin, criterion: OnsetCriterion = OnsetCriterion()) -> np.ndarray:
+    """Indices of the samples at which E_kin exceeds ``failure_factor`` times
+    the median over the background window before them (``background_window``
+    ending ``background_gap`` earlier), in time order. This is the crossing
+    of step 1 of :func:`find_onset` found from the past rather than from a
+    hint: a failure that starts with a staircase of bumps raises the later
+    background, and a fixed point started from a late hint can then miss the
+    first crossing. Meant for the run's coarse series.
+    """
+    c = criterion
+    t, e = _series(t, ekin)
+    # every sample's window [t_k - gap - window, t_k - gap] as index ranges
+    lo = np.searchsorted(t, t - c.background_gap - c.background_window, side="left")
+    hi = np.searchsorted(t, t - c.background_gap, side="right")
+    ok = (hi - lo) >= c.min_background_points
+    # the window's median is at least the smallest E_kin before it, so only
+    # samples above failure_factor times that running minimum can cross
+    ok &= e > c.failure_factor * np.minimum.accumulate(e)
+    hits = [k for k in np.nonzero(ok)[0] if e[k] > c.failure_factor * float(np.median(e[lo[k]:hi[k]]))]
+    return np.array(hits, dtype=np.int64)

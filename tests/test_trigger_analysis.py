@@ -1,0 +1,221 @@
+"""The trigger analysis: replay, classification rules, budget, report and command."""
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+
+from granfail.api import SUMMARY_NAME, TRIGGER_NAME, run_to_folder, trigger_run
+from granfail.cli import main
+from granfail.contacts import OPEN, SLIDING_NEG, SLIDING_POS, STICKING
+from granfail.params import SceneParams
+from granfail.protocols import LoadingProtocol, PreparationProtocol
+from granfail.runfile import RunFile
+from granfail.config import loading_protocol_from_dict
+from granfail.trigger.analysis import SUMMARY_KEYS, TriggerOptions, analyse_run, change_kind
+from granfail.trigger.budget import contributions
+from granfail.trigger.classify import ClassifyCriterion, LaterChange, classify
+from granfail.trigger.energy import GrowthFit
+from granfail.trigger.onset import OnsetCriterion, failure_crossings
+from granfail.trigger.probe import Probe
+from granfail.trigger.replay import Replay
+
+
+@pytest.fixture(scope="module")
+def failed_run(tmp_path_factory):
+    """A finished N = 16 run that failed (the first of a few seeds that fails
+    within t_max; the test fails if none does), analysed by run_to_folder."""
+    base = tmp_path_factory.mktemp("trig")
+    for seed in range(5):
+        out = str(base / f"s{seed}")
+        o = run_to_folder(SceneParams(n=16, seed=seed), PreparationProtocol(), LoadingProtocol(t_max=3000.0), out)
+        if o.summary["failure_detected"]:
+            return out, o
+    pytest.fail("none of seeds 0-4 failed within t_max = 3000")
+
+
+def test_replay_is_bitwise(failed_run):
+    out, _ = failed_run
+    with RunFile(out) as rf:
+        info = rf.snapshot_info()
+        proto = loading_protocol_from_dict(rf.meta["loading"])
+        later = [r for r in info if r[3] in ("pre_failure", "final")]
+        start_name = rf.snapshot_before(later[0][1] - rf.t_start - 1.0)[0]
+        rp = Replay(rf.snapshot(start_name), rf.params, proto, rf.t_start, anchor_interval=0.3)
+        for name, _, step, _ in later:
+            assert rp.state_at(step).equal(rf.snapshot(name)), name
+        # a fine series samples the same states as the run's coarse one
+        ser = rf.series
+        t0 = later[0][1] - rf.t_start
+        fs = rp.fine_series(t0 - 0.5, t0, every=1)
+        k = np.nonzero((ser["time"] > t0 - 0.5) & (ser["time"] <= t0))[0]
+        for kk in k:
+            j = int(np.argmin(np.abs(fs.time - ser["time"][kk])))
+            assert fs.time[j] == ser["time"][kk] and fs.ekin[j] == ser["ekin"][kk]
+
+
+def test_replay_refuses_steps_before_start(failed_run):
+    out, _ = failed_run
+    with RunFile(out) as rf:
+        proto = loading_protocol_from_dict(rf.meta["loading"])
+        st = rf.snapshot(1)
+        rp = Replay(st, rf.params, proto, rf.t_start)
+        with pytest.raises(ValueError, match="before the replay's start"):
+            rp.state_at(st.step - 1)
+
+
+def test_report_keys_are_finite(failed_run):
+    out, o = failed_run
+    with open(os.path.join(out, SUMMARY_NAME)) as fh:
+        s = json.load(fh)
+    for k in SUMMARY_KEYS:
+        assert k in s, k
+    assert s["trigger_mechanism"] in ("instability", "null_mode", "ambushed", "unclassified")
+    assert o.trigger is not None and o.trigger.status == "ok", o.trigger.reason
+    for k in ("t_trigger", "R_trigger", "beta_total_fit", "H_initial", "H_before", "H_at", "H_after", "nf_dot_nv"):
+        assert isinstance(s[k], (int, float)) and math.isfinite(s[k]), (k, s[k])
+    for k in ("null_modes_before", "null_modes_at", "null_modes_during"):
+        assert isinstance(s[k], int) and s[k] >= 0
+    # the trigger is a status change at or before the failure, with R from Eq. 6
+    assert 0 < s["t_trigger"] <= s["failure_time"] + 1e-9
+    assert s["trigger_status_change"] and s["trigger_kind"]
+    assert s["circuits"]["total"] == sum(s["circuits"][str(k)] for k in range(3, 10)) + s["circuits"][">9"]
+    with open(os.path.join(out, TRIGGER_NAME)) as fh:
+        full = json.load(fh)  # strict JSON: NaN written as null
+    assert full["status"] == "ok" and len(full["fine"]["t"]) == len(full["fine"]["ekin"]) > 100
+
+
+def test_budget_closes(failed_run):
+    """Eq. 28 summed over its terms explains the observed curvature beta^2 E
+    to within the damping the equation leaves out: the sum lies well inside
+    (50 %, 150 %) (it is about 100 % for the project's runs; a sign error in
+    a term moves it by twice that term's share, tens of percent)."""
+    _, o = failed_run
+    c = o.trigger.energy.get("total_fit")
+    if c is None:
+        pytest.skip(f"no total fit for this run: {o.trigger.fits}")
+    assert 50 < c["sum"] < 150
+    assert math.isfinite(c["beta_theory"]) and 0.5 < c["beta_theory"] / c["beta_observed"] < 1.5
+
+
+def test_analysis_is_deterministic(failed_run):
+    out, o = failed_run
+    again = analyse_run(out)
+    a, b = again.summary(), o.trigger.summary()
+    a.pop("trigger_analysis_time"), b.pop("trigger_analysis_time")
+    assert a == b
+
+
+def test_trigger_command(failed_run, tmp_path, capsys):
+    out, _ = failed_run
+    assert main(["trigger", out, "--quiet", "--no-plot", "--json", "-"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert set(SUMMARY_KEYS) <= set(d)
+    assert main(["trigger", str(tmp_path / "nothing")]) == 2
+    with pytest.raises(SystemExit) as e:
+        main(["trigger", out, "--bogus"])
+    assert e.value.code == 2
+
+
+def test_trigger_run_on_a_run_without_failure(tmp_path):
+    out = str(tmp_path / "short")
+    o = run_to_folder(SceneParams(n=16, seed=1), PreparationProtocol(), LoadingProtocol(t_max=5.0), out)
+    assert not o.summary["failure_detected"]
+    assert o.trigger.status == "no-failure" and o.summary["trigger_mechanism"] == "unclassified"
+    rep = trigger_run(out)
+    assert rep.status == "no-failure"
+
+
+def test_options_validated():
+    with pytest.raises(ValueError, match="fine_interval"):
+        TriggerOptions(fine_interval=0.0)
+    with pytest.raises(ValueError, match="best_window"):
+        TriggerOptions(best_window=2)
+    with pytest.raises(ValueError, match="overlap_min"):
+        ClassifyCriterion(overlap_min=1.5)
+
+
+@pytest.mark.parametrize("old,new,kind", [(OPEN, STICKING, "closing"), (STICKING, OPEN, "opening"),
+                                          (SLIDING_POS, OPEN, "opening"), (STICKING, SLIDING_NEG, "sliding"),
+                                          (SLIDING_POS, STICKING, "sticking"), (SLIDING_POS, SLIDING_NEG, "reversal")])
+def test_change_kind(old, new, kind):
+    assert change_kind(old, new) == kind
+
+
+# --------------------------------------------------------------------------- classification on constructed probes
+
+def P(**kw):
+    base = dict(time=0.0, step=0, vthkvth_over_vthvth=1.0, vthktotvth_over_vthvth=0.9, vkv_over_vv=1.0,
+                vktotv_over_vv=0.9, null_nontrivial=0, null_total=2)
+    base.update(kw)
+    return Probe(**base)
+
+
+def test_null_mode_rule():
+    c = classify(P(), P(null_nontrivial=1), [P()] * 3, [0.5, 0.95, 0.99], [])
+    assert c.mechanism == "null_mode" and c.new_null_modes == 1
+    # a new mode the motion does not follow is not a null-mode trigger
+    c = classify(P(), P(null_nontrivial=1), [P()] * 3, [0.2, 0.3, 0.4], [])
+    assert c.mechanism == "unclassified" and "does not follow" in c.reason
+
+
+def test_instability_rule():
+    after = P(vthkvth_over_vthvth=-0.5, vthktotvth_over_vthvth=-0.7, vkv_over_vv=0.8)
+    c = classify(P(), after, [P(vkv_over_vv=0.5), P(vkv_over_vv=-0.1)], [], [])
+    assert c.mechanism == "instability"
+    # the geometric stiffness outweighing a positive mechanical one
+    after = P(vthkvth_over_vthvth=0.2, vthktotvth_over_vthvth=-0.3, vktotv_over_vv=1.0)
+    c = classify(P(), after, [P(vktotv_over_vv=0.6), P(vktotv_over_vv=0.2)], [], [])
+    assert c.mechanism == "instability" and "geometric" in c.reason
+    # unstable prediction, but the motion stays where it was
+    c = classify(P(), after, [P(vktotv_over_vv=0.99), P(vktotv_over_vv=0.98)], [], [])
+    assert c.mechanism == "unclassified"
+
+
+def test_ambushed_rule():
+    stable = P(vthkvth_over_vthvth=0.3, vthktotvth_over_vthvth=0.2)
+    second = LaterChange(event=7, before=P(), after=P(vthkvth_over_vthvth=-1.0, vthktotvth_over_vthvth=-1.0),
+                         during=[P(vkv_over_vv=-0.5)], overlaps=[], early_rate=1.0)
+    c = classify(P(), stable, [P()], [], [second], exponential_rate=10.0)
+    assert c.mechanism == "ambushed" and c.second_event == 7 and c.second_mechanism == "instability"
+    # no slow first rise: not an ambushed transition
+    fast = LaterChange(event=7, before=second.before, after=second.after, during=second.during, early_rate=9.0)
+    c = classify(P(), stable, [P()], [], [fast], exponential_rate=10.0)
+    assert c.mechanism == "unclassified" and "not slower" in c.reason
+    # stable and nothing later makes it unstable
+    c = classify(P(), stable, [P()], [], [], exponential_rate=10.0)
+    assert c.mechanism == "unclassified" and "stable after the trigger" in c.reason
+
+
+def test_unanalysable_probe_is_unclassified():
+    c = classify(P(), P(ok=False, why="no force-bearing contact"), [], [], [])
+    assert c.mechanism == "unclassified" and "no force-bearing contact" in c.reason
+
+
+# --------------------------------------------------------------------------- budget and crossings on synthetic data
+
+def test_contributions_on_an_exact_exponential():
+    beta = 4.0
+    fit = GrowthFit(beta=beta, t_from=0.0, t_to=1.0, n_points=11, r2=1.0, method="total", beta_stderr=0.0,
+                    log_amplitude=0.0, rms_residual=0.0)
+    probes = []
+    for t in np.linspace(0, 1, 11):
+        e = math.exp(beta * t)
+        # shares of beta^2 E: imbalance 70 %, -vkv 10 %, geometric 20 %, load 0
+        probes.append(Probe(time=float(t), step=0, ekin_dofs=e, imbalance=0.7 * beta ** 2 * e, load=0.0,
+                            vkv=-0.1 * beta ** 2 * e, geometric=0.2 * beta ** 2 * e))
+    c = contributions(probes, fit)
+    assert c.imbalance == pytest.approx(70) and c.vkv == pytest.approx(10) and c.geometric == pytest.approx(20)
+    assert c.sum == pytest.approx(100) and c.beta_theory == pytest.approx(beta)
+    assert contributions(probes, None) is None
+
+
+def test_failure_crossings_finds_the_first_bump():
+    t = np.arange(0, 100, 0.05)
+    e = np.full(t.size, 1e-10)
+    e[(t > 60) & (t < 61)] = 1e-7      # a first bump, 1000 x the background
+    e[t > 80] = 1e-9 * np.exp(t[t > 80] - 80)
+    hits = failure_crossings(t, e, OnsetCriterion())
+    assert hits.size and 60 < t[hits[0]] < 61
+    assert failure_crossings(t, np.full(t.size, 1e-10)).size == 0
