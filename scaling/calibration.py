@@ -19,6 +19,7 @@ scaling/results/calibration_n16.json and .md.
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import os
@@ -127,6 +128,13 @@ def read_json(path: str):
         return None
 
 
+def _no_trigger(fn) -> dict:
+    """Keyword that keeps ``fn`` (run_to_folder, resume_run) from running the
+    trigger analysis itself, where it would (it is added separately here, so
+    that its failure cannot lose the run)."""
+    return {"trigger": None} if "trigger" in inspect.signature(fn).parameters else {}
+
+
 def run_folder(folder: str, build) -> dict:
     """The summary of the run in ``folder``: read if finished, resumed if it
     was interrupted during loading, else (re)made from ``build()`` =
@@ -138,13 +146,13 @@ def run_folder(folder: str, build) -> dict:
         return summary
     if os.path.exists(os.path.join(folder, "run.h5")) or os.path.isdir(os.path.join(folder, "run.h5.segments")):
         try:
-            out = resume_run(folder)
+            out = resume_run(folder, **_no_trigger(resume_run))
             write_json_atomic(os.path.join(folder, "summary.json"), out.summary)
             return out.summary
         except RunFileError:  # stopped during the preparation: nothing to resume
             shutil.rmtree(folder)
     params, prep, loading = build()
-    return run_to_folder(params, prep, loading, folder, overwrite=True).summary
+    return run_to_folder(params, prep, loading, folder, overwrite=True, **_no_trigger(run_to_folder)).summary
 
 
 def seed_result(folder: str, result_path: str, build, meta: dict, how: str | None) -> dict:
@@ -154,8 +162,12 @@ def seed_result(folder: str, result_path: str, build, meta: dict, how: str | Non
     if isinstance(res, dict) and (res.get("trigger") != "pending" or how is None):
         return res
     summary = run_folder(folder, build)
+    trigger_error = None
     if summary.get("failure_detected") and "trigger_mechanism" not in summary and how is not None:
-        summary = add_trigger(folder, how) or summary
+        try:
+            summary = add_trigger(folder, how) or summary
+        except Exception as e:  # noqa: BLE001  (recorded; the run and the study go on)
+            trigger_error = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
     res = dict(meta)
     res.update({k: summary.get(k) for k in RUN_KEYS})
     res.update({k: summary.get(k) for k in TRIGGER_KEYS})
@@ -163,6 +175,8 @@ def seed_result(folder: str, result_path: str, build, meta: dict, how: str | Non
         res["trigger"] = "done" if "trigger_mechanism" in summary else "no failure"
     else:
         res["trigger"] = "pending"
+    if trigger_error:
+        res["trigger"], res["trigger_error"] = "error", trigger_error
     res["wall_time"] = summary.get("wall_time")
     write_json_atomic(result_path, res)
     return res
@@ -199,6 +213,7 @@ def summarise(rows: list[dict]) -> dict:
            "ke_after_settling": median_range(r.get("ke_after_settling") for r in rows)}
     analysed = [r for r in failed if r.get("trigger") == "done"]
     out["trigger_analysed"] = len(analysed)
+    out["trigger_errors"] = sum(r.get("trigger") == "error" for r in failed)
     if analysed:
         out["R_trigger"] = mean_std(r.get("R_trigger") for r in analysed)
         out["t_trigger"] = mean_std(r.get("t_trigger") for r in analysed)
