@@ -219,3 +219,21 @@ def test_failure_crossings_finds_the_first_bump():
     hits = failure_crossings(t, e, OnsetCriterion())
     assert hits.size and 60 < t[hits[0]] < 61
     assert failure_crossings(t, np.full(t.size, 1e-10)).size == 0
+
+
+def test_net_changes_and_kind():
+    from granfail.trigger.analysis import StatusChange, net_changes, trigger_kind
+
+    def ch(i, j, old, new, t):
+        return StatusChange(i=i, j=j, old=old, new=new, t=t, step=int(t * 1000), kind="")
+    # a grain slides, then loses both contacts within the window: it opened them
+    seq = [ch(1, 2, "sticking", "sliding-", 0.0), ch(1, 2, "sliding-", "open", 0.003),
+           ch(1, -1, "frictionless", "open", 0.003)]
+    net = net_changes(seq)
+    assert [(c.i, c.j, c.old, c.new) for c in net] == [(1, 2, "sticking", "open"), (1, -1, "frictionless", "open")]
+    assert trigger_kind(seq) == "opening"
+    # two different kinds at once: compound (Fig. 17)
+    assert trigger_kind([ch(1, 2, "sliding+", "sticking", 0.0), ch(3, 4, "sliding-", "open", 0.0)]) == "compound"
+    # a contact that comes back where it was drops out
+    assert trigger_kind([ch(1, 2, "sticking", "sliding+", 0.0), ch(1, 2, "sliding+", "sticking", 0.01),
+                         ch(5, 6, "open", "sticking", 0.01)]) == "closing"

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import time as _time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -46,7 +46,8 @@ from .onset import OnsetCriterion, find_onset, failure_crossings, trigger_events
 from .probe import DENSE_LIMIT, Probe, overlap_with, probe_state
 from .replay import Replay
 
-__all__ = ["TriggerOptions", "StatusChange", "TriggerReport", "analyse_run", "change_kind", "SUMMARY_KEYS"]
+__all__ = ["TriggerOptions", "StatusChange", "TriggerReport", "analyse_run", "change_kind", "net_changes",
+           "trigger_kind", "SUMMARY_KEYS"]
 
 
 @dataclass(frozen=True)
@@ -56,12 +57,18 @@ class TriggerOptions:
     Times are in time units of the run. ``fine_interval`` is rounded to a
     whole number of steps. ``best_window`` is the number of fine samples of
     the best fit (Sec. V G 1: 15). ``budget_points`` caps the probes per fit
-    window (evenly spread over its samples). ``max_delay``: the longest
+    window (evenly spread over its samples). ``best_from``: the best fit is
+    sought from this fraction of the total-fit window on. ``max_delay``: the longest
     time from the last status change to the start of the rise for that
     change to count as the trigger (about ten vibration periods of a
     contact); when the rise starts later, no change triggered it (the
     packing crept into it): ``t_trigger`` is then the onset itself, the kind
     ``none``, and the probes before and after are the state at the onset.
+    ``staircase_window``: when E_kin never comes back to its background
+    before the confirmed failure (a staircase of bumps keeps the packing
+    vibrating), the onset of the largest rise within the strain's
+    confirmation window is measured against the median of this many time
+    units before it (0: no such second try).
     """
 
     onset: OnsetCriterion = field(default_factory=OnsetCriterion)
@@ -80,6 +87,8 @@ class TriggerOptions:
     budget_points: int = 30
     dense_limit: int = DENSE_LIMIT
     max_delay: float = 0.5
+    staircase_window: float = 5.0
+    best_from: float = 0.5
 
     def __post_init__(self):
         for k in ("fine_interval", "fine_before", "fine_after", "follow_interval", "table_offset",
@@ -87,7 +96,9 @@ class TriggerOptions:
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{k}={v!r}: must be a finite number > 0")
-        for k in ("series_before", "series_after"):
+        if not (isinstance(self.best_from, (int, float)) and 0 <= self.best_from < 1):
+            raise ValueError(f"best_from={self.best_from!r}: must be in [0, 1)")
+        for k in ("series_before", "series_after", "staircase_window"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k}={v!r}: must be a finite number >= 0")
@@ -110,6 +121,38 @@ def change_kind(old: int, new: int) -> str:
     if new == STICKING:
         return "sticking"
     return "reversal"
+
+
+def net_changes(changes: list) -> list:
+    """One change per contact: the first old status and the last new one of
+    each contact among ``changes`` (time order kept by first appearance);
+    contacts that come back to where they were drop out. A grain that slides
+    and then loses its contacts within the compound window has opened them."""
+    first: dict = {}
+    for c in changes:
+        key = (c.i, c.j)
+        if key not in first:
+            first[key] = [c, c]
+        else:
+            first[key][1] = c
+    out = []
+    for a, b in first.values():
+        if a.old == b.new and a is not b:
+            continue
+        codes = {v: k for k, v in STATUS_NAMES.items()}
+        out.append(StatusChange(i=a.i, j=a.j, old=a.old, new=b.new, t=b.t, step=b.step,
+                                kind=change_kind(codes[a.old], codes[b.new])))
+    return out
+
+
+def trigger_kind(changes: list) -> str:
+    """Sec. V E's classes of a trigger: the kind of its net changes when
+    they all share one (``opening`` also when several contacts open), else
+    ``compound`` (different kinds at once, as in Fig. 17)."""
+    kinds = {c.kind for c in net_changes(changes)}
+    if not kinds:
+        return "none"
+    return kinds.pop() if len(kinds) == 1 else "compound"
 
 
 @dataclass(frozen=True)
@@ -191,7 +234,8 @@ class TriggerReport:
         return {
             "t_trigger": num(self.t_trigger), "R_trigger": num(self.R_trigger),
             "trigger_mechanism": self.mechanism, "trigger_reason": self.reason,
-            "trigger_status_change": [{"i": c.i, "j": c.j, "old": c.old, "new": c.new, "t": c.t} for c in self.changes],
+            "trigger_status_change": [{"i": c.i, "j": c.j, "old": c.old, "new": c.new, "t": c.t}
+                                      for c in net_changes(self.changes)],
             "trigger_kind": self.kind,
             "second_status_change": None if self.second_change is None else asdict(self.second_change),
             "second_mechanism": self.second_mechanism or None,
@@ -271,32 +315,37 @@ class _Analysis:
             return TriggerReport(status="no-failure", reason="no failure detected in the run")
         ser = rf.series
         tf = min(tf, self.first_failure(ser))
-        snap = rf.snapshot_before(tf - o.fine_before)
-        if snap is None:
-            snap = rf.snapshot_before(tf)
-        self.replay = rp = Replay(rf.snapshot(snap[0]), self.params, self.proto, self.t_start,
-                                  anchor_interval=0.25)
-        self.progress(f"replaying from loading time {snap[1]:.6g}")
-        every = max(1, int(round(o.fine_interval / self.dt)))
-        fs = rp.fine_series(tf - o.fine_before, tf + o.fine_after, every)
-        keep = ser["time"] < fs.time[0] - 1e-12
-        t = np.concatenate([ser["time"][keep], fs.time])
-        e = np.concatenate([ser["ekin"][keep], fs.ekin])
-        self.t, self.e = t, e
-        rep = TriggerReport(status="ok", t_failure=tf, fine={"t": fs.time, "ekin": fs.ekin})
-        onset = find_onset(t, e, o.onset, t_failure=tf)
+        onset, fs = self.onset_near(ser, tf)
+        staircase = ""
+        if not onset.ok and o.staircase_window > 0:
+            # a staircase of bumps before the confirmed failure leaves the packing vibrating
+            # above its quiet background, so E_kin never returns to it: measure the failure's
+            # own rise, the largest within the confirmation window, against the level of
+            # the last staircase_window before it
+            win = (ser["time"] >= tf) & (ser["time"] <= tf + self.proto.failure.confirm_window)
+            if np.any(win):
+                peak = float(ser["time"][win][np.argmax(ser["ekin"][win])])
+                crit = replace(o.onset, background_window=o.staircase_window,
+                               background_gap=min(o.onset.background_gap, 0.1 * o.staircase_window))
+                o2, fs2 = self.onset_near(ser, peak, crit)
+                if o2.ok:
+                    staircase = (f"staircase: failure confirmed at {tf:.6g} after bumps that keep E_kin above "
+                                 f"its background; onset against the last {o.staircase_window:g}; ")
+                    onset, fs, tf = o2, fs2, o2.t_failure
+        rep = TriggerReport(status="ok", t_failure=tf, fine={"t": fs.time, "ekin": fs.ekin}, reason=staircase)
         rep.onset = {k: v for k, v in onset.to_dict().items() if k != "criterion"}
+        rp = self.replay
         ev = rf.events
         te = ev.time - self.t_start
         trig = trigger_events(onset, te)
         if not onset.ok or trig.status != "ok":
             rep.status = f"no-onset: {onset.status}" if not onset.ok else f"no-trigger: {trig.status}"
-            rep.reason = rep.status
+            rep.reason = rep.reason + rep.status
             return rep
         if trig.delay <= o.max_delay:
             comp = list(trig.compound)
             rep.changes = [self.change(ev, k) for k in comp]
-            rep.kind = "compound" if len(comp) > 1 else rep.changes[0].kind
+            rep.kind = trigger_kind(rep.changes)
             rep.t_trigger = trig.t_trigger
             first_step = min(c.step for c in rep.changes)
             last_step = max(c.step for c in rep.changes)
@@ -305,7 +354,7 @@ class _Analysis:
             comp, rep.kind = [], "none"
             rep.t_trigger = onset.t_onset
             first_step = last_step = rp.step_of(onset.t_onset) + 1
-            rep.reason = f"the last status change is {trig.delay:.3g} before the rise; "
+            rep.reason += f"the last status change is {trig.delay:.3g} before the rise; "
         tt = rep.t_trigger
         rep.R_trigger = (loading_force(self.params, self.proto, tt) - self.params.f0) / self.params.f0
         need = min([c.t for c in rep.changes] + [tt]) - max(o.table_offset, o.series_before) - 2 * self.dt
@@ -346,6 +395,21 @@ class _Analysis:
         rep.replay_steps = rp.steps_advanced
         return rep
 
+    def onset_near(self, ser, tf: float, criterion: OnsetCriterion | None = None):
+        """Replay around ``tf`` (fine E_kin), join it to the coarse series
+        and find the onset with ``tf`` as the hint: (Onset, FineSeries)."""
+        o, rf = self.o, self.rf
+        snap = rf.snapshot_before(tf - o.fine_before) or rf.snapshot_before(tf)
+        self.replay = rp = Replay(rf.snapshot(snap[0]), self.params, self.proto, self.t_start,
+                                  anchor_interval=0.25)
+        self.progress(f"replaying from loading time {snap[1]:.6g}")
+        every = max(1, int(round(o.fine_interval / self.dt)))
+        fs = rp.fine_series(tf - o.fine_before, tf + o.fine_after, every)
+        keep = ser["time"] < fs.time[0] - 1e-12
+        self.t = np.concatenate([ser["time"][keep], fs.time])
+        self.e = np.concatenate([ser["ekin"][keep], fs.ekin])
+        return find_onset(self.t, self.e, criterion or o.onset, t_failure=tf), fs
+
     def first_failure(self, ser) -> float:
         """The first crossing of the onset criterion in the coarse series that
         the deviatoric strain confirms as the loading protocol does (a jump of
@@ -385,18 +449,26 @@ class _Analysis:
         return out
 
     def fit(self, rep: TriggerReport) -> None:
+        """Total fit, then the best fit searched in the later part of the
+        total-fit window (Sec. V G 1: "toward the end of failure"; from
+        ``best_from`` of its length on, the whole window if that part is too
+        short for ``best_window`` samples)."""
         o = self.o
         ft, fe = self.t, self.e  # coarse before the replayed window, fine in it
-        for name, fn in (("total_fit", lambda: total_fit(ft, fe, rep.t_trigger, o.total_start_factor,
-                                                          o.total_duration)),
-                         ("best_fit", lambda: best_fit(ft, fe, rep.t_trigger, window=o.best_window,
-                                                       start_factor=o.total_start_factor,
-                                                       duration=o.total_duration))):
+        try:
+            g = total_fit(ft, fe, rep.t_trigger, o.total_start_factor, o.total_duration)
+            rep.fits["total_fit"] = asdict(g)
+        except ValueError as err:
+            rep.fits["total_fit"] = {"error": str(err)}
+            rep.fits["best_fit"] = {"error": f"no total-fit window ({err})"}
+        else:
+            lo = g.t_from + o.best_from * (g.t_to - g.t_from)
+            region = (lo, g.t_to) if np.count_nonzero((ft >= lo) & (ft <= g.t_to)) >= o.best_window \
+                else (g.t_from, g.t_to)
             try:
-                g = fn()
-                rep.fits[name] = asdict(g)
+                rep.fits["best_fit"] = asdict(best_fit(ft, fe, window=o.best_window, region=region))
             except ValueError as err:
-                rep.fits[name] = {"error": str(err)}
+                rep.fits["best_fit"] = {"error": str(err)}
         rep.beta_total_fit = rep.fits["total_fit"].get("beta", math.nan)
         rep.beta_best_fit = rep.fits["best_fit"].get("beta", math.nan)
 
