@@ -218,14 +218,11 @@ def _slide(state, a, law):
     state.contact_xi[a] = -state.contact_ft[a] / law.kt
 
 
-@pytest.mark.parametrize("seed", [0, 3])
-def test_one_more_sliding_contact_adds_one_nontrivial_null_mode(seed):
-    params, state = frictional_packing(16, seed)
-    state = state.copy()
+def _rigid_with_most_sliding(params, state):
+    """Let contacts slide, in index order, as long as the packing keeps its
+    rigidity (no nontrivial null mode); return the state and the contacts
+    still sticking (each of which, sliding too, must unlock it)."""
     law = params.contact
-    start, _ = _classes(state, law)
-    assert start["nontrivial"] == 0
-    # let contacts slide, in index order, as long as the packing keeps its rigidity
     for a in range(state.contact_i.size):
         if state.contact_status[a] != STICKING:
             continue
@@ -233,10 +230,30 @@ def test_one_more_sliding_contact_adds_one_nontrivial_null_mode(seed):
         _slide(trial, a, law)
         if _classes(trial, law)[0]["nontrivial"] == 0:
             state = trial
+    return state, np.flatnonzero(state.contact_status == STICKING)
+
+
+@pytest.mark.parametrize("seeds", [(0, 1, 2), (3, 4, 5)])
+def test_one_more_sliding_contact_adds_one_nontrivial_null_mode(seeds):
+    """A packing can stay rigid with every contact sliding (when it is
+    hyperstatic enough): such seeds say nothing and are passed over, but at
+    least one of each group must leave sticking contacts to test."""
+    tested = 0
+    for seed in seeds:
+        params, state = frictional_packing(16, seed)
+        start, _ = _classes(state, params.contact)
+        assert start["nontrivial"] == 0
+        state, remaining = _rigid_with_most_sliding(params, state.copy())
+        if remaining.size:
+            _check_each_unlocks(params, state, remaining)
+            tested += 1
+    assert tested, f"seeds {seeds}: every packing stays rigid with all its contacts sliding"
+
+
+def _check_each_unlocks(params, state, remaining):
+    law = params.contact
     base, rb = _classes(state, law)
     assert base["nontrivial"] == 0
-    remaining = np.flatnonzero(state.contact_status == STICKING)
-    assert remaining.size > 0, "no contact is left whose sliding would unlock the packing"
     for a in remaining:
         trial = state.copy()
         _slide(trial, a, law)
@@ -396,3 +413,40 @@ def test_classify_rejects_wrong_length():
     dofs = dof_map(net)
     with pytest.raises(ValueError, match="entries"):
         classify_null_modes(np.zeros((dofs.size + 1, 2)), net, dofs)
+
+
+def test_a_sliding_contact_that_opens_a_null_mode_is_classified_null_mode():
+    """The classifier on a constructed physical case: a rigid packing with
+    many sliding contacts; one more contact starts to slide and opens a
+    nontrivial null mode; the grains moving along that mode are a null-mode
+    trigger, and at rest (no motion along it) they are not."""
+    from granfail.trigger.classify import classify
+    from granfail.trigger.probe import overlap_with, probe_state
+    for seed in range(6):
+        params, state = frictional_packing(16, seed)
+        rigid, remaining = _rigid_with_most_sliding(params, state.copy())
+        if remaining.size:
+            break
+    else:
+        pytest.fail("no packing of seeds 0-5 leaves a contact to unlock")
+    proto = LoadingProtocol()
+    t0 = rigid.time - 20.0  # any loading start before the state: the ramp is over
+    unlocked = rigid.copy()
+    _slide(unlocked, remaining[0], params.contact)
+    before = probe_state(rigid, params, proto, t0, spectrum=True)
+    after = probe_state(unlocked, params, proto, t0, spectrum=True)
+    assert before.null_nontrivial == 0 and after.null_nontrivial == 1
+    moving = unlocked.copy()
+    mode = after.nontrivial_full[:, 0]
+    n = moving.n
+    g = mode[:3 * n].reshape(n, 3)
+    moving.vel, moving.omega, moving.wall_vel = g[:, :2].copy(), g[:, 2] / moving.radius, mode[3 * n:].copy()
+    ov = overlap_with(after, moving)
+    assert ov == pytest.approx(1.0, abs=1e-12)
+    c = classify(before, after, [after], [ov], [])
+    assert c.mechanism == "null_mode" and c.new_null_modes == 1
+    still = unlocked.copy()
+    still.vel[:] = 0.0
+    still.vel[:, 0] = 1.0  # a rigid translation: no part along the new mode
+    c = classify(before, after, [after], [overlap_with(after, still)], [])
+    assert c.mechanism != "null_mode"
