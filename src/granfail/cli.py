@@ -254,26 +254,33 @@ def _trigger_options(args):
 
 
 def cmd_trigger(args) -> int:
-    """(Re)do the trigger analysis of a finished run without rerunning the
+    """(Re)do the trigger analysis of finished runs without rerunning the
     DEM: replay the failure window from a snapshot, find and classify the
     trigger, the Eq. 28 budget; writes trigger.json and the trigger keys of
-    summary.json beside the run, and trigger.png unless --no-plot."""
+    summary.json beside each run, and trigger.png unless --no-plot. With
+    several runs, --json gets a list (one summary per run, in order)."""
     from .api import TriggerOptions, trigger_run
     from .runfile import RunFile, resolve_run_path
     check_json_target(args.json)
-    run_path = resolve_run_path(args.run)
-    with RunFile(run_path) as rf:
-        if not rf.finished:
-            raise CLIError(f"{args.run}: the run is not finished (granfail resume {args.run} continues it)")
-    rep = trigger_run(run_path, TriggerOptions(), progress=None if args.quiet else (lambda m: _say(args, m)))
-    _say(args, _trigger_line(rep))
-    if not args.no_plot and rep.status == "ok":
-        try:
-            from .trigger_figures import plot_trigger_file
-            _say(args, f"figure: {plot_trigger_file(run_path, rep)}")
-        except (ImportError, OSError, ValueError) as e:
-            _say(args, f"warning: trigger.png not drawn ({e})")
-    emit_json(args.json, rep.summary())
+    paths = []
+    for run in args.run:  # every run checked before any work
+        run_path = resolve_run_path(run)
+        with RunFile(run_path) as rf:
+            if not rf.finished:
+                raise CLIError(f"{run}: the run is not finished (granfail resume {run} continues it)")
+        paths.append(run_path)
+    out = []
+    for run_path in paths:
+        rep = trigger_run(run_path, TriggerOptions(), progress=None if args.quiet else (lambda m: _say(args, m)))
+        _say(args, f"{run_path}: {_trigger_line(rep)}")
+        if not args.no_plot and rep.status == "ok":
+            try:
+                from .trigger_figures import plot_trigger_file
+                _say(args, f"figure: {plot_trigger_file(run_path, rep)}")
+            except (ImportError, OSError, ValueError) as e:
+                _say(args, f"warning: trigger.png not drawn ({e})")
+        out.append(rep.summary())
+    emit_json(args.json, out[0] if len(out) == 1 else out)
     return 0
 
 
@@ -444,7 +451,7 @@ def build_parser():
 
     tr = sub.add_parser("trigger", help="find and classify the trigger of a finished run (no DEM rerun)",
                         description=cmd_trigger.__doc__)
-    tr.add_argument("run", metavar="RUN", help="run folder (or its run.h5)")
+    tr.add_argument("run", metavar="RUN", nargs="+", help="run folder(s) (or their run.h5)")
     tr.add_argument("--quiet", action="store_true", help="no progress output")
     tr.add_argument("--no-plot", action="store_true", help="do not draw trigger.png")
     add_json(tr, "the trigger keys of the summary")

@@ -39,7 +39,7 @@ __all__ = ["register", "TableError", "TableReport", "GroupTable", "CountRow", "M
 #: confidence level of the binomial intervals: one standard deviation of a normal
 CONFIDENCE = 0.6827
 SUMMARY = "summary.json"
-KINDS = ("sliding", "opening", "closing", "sticking", "compound")
+KINDS = ("sliding", "opening", "closing", "sticking", "reversal", "compound", "none")
 CIRCUIT_KEYS = ("3", "4", "5", "6", "7", "8", "9", ">9", "even", "odd")
 ENERGY_KEYS = ("imbalance", "load", "vkv", "geometric", "sum")
 SCALAR_KEYS = ("t_trigger", "R_trigger", "H_initial", "H_before", "H_at", "H_after", "beta_total_fit",

@@ -236,7 +236,7 @@ class TriggerReport:
             "trigger_mechanism": self.mechanism, "trigger_reason": self.reason,
             "trigger_status_change": [{"i": c.i, "j": c.j, "old": c.old, "new": c.new, "t": c.t}
                                       for c in net_changes(self.changes)],
-            "trigger_kind": self.kind,
+            "trigger_kind": self.kind or None,
             "second_status_change": None if self.second_change is None else asdict(self.second_change),
             "second_mechanism": self.second_mechanism or None,
             "beta_total_fit": num(self.beta_total_fit), "beta_best_fit": num(self.beta_best_fit),
