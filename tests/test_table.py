@@ -90,7 +90,7 @@ def test_counts_intervals_and_means(folders):
     H = _row(g.scalars, "H_initial")  # a bool is not a number
     assert (H.mean, H.sd, H.used, H.missing, H.paper_mean) == (None, None, 0, 7, 6.3)
     kinds = {r.name: r.count for r in g.kinds}
-    assert kinds == {"sliding": 3, "opening": 1, "closing": 0, "sticking": 0, "compound": 1}
+    assert kinds == {"sliding": 3, "opening": 1, "closing": 0, "sticking": 0, "reversal": 0, "compound": 1, "none": 0}
     assert _row(g.kinds, "sliding").total == 5 and _row(g.kinds, "sliding").paper_count == 13
     c3 = _row(g.circuits, "3")
     assert (c3.mean, c3.used, c3.missing, c3.paper_mean) == (2.0, 2, 5, 1.58)
