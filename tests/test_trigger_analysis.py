@@ -180,12 +180,23 @@ def test_ambushed_rule():
     c = classify(P(), stable, [P()], [], [second], exponential_rate=10.0)
     assert c.mechanism == "ambushed" and c.second_event == 7 and c.second_mechanism == "instability"
     # no slow first rise: not an ambushed transition
-    fast = LaterChange(event=7, before=second.before, after=second.after, during=second.during, early_rate=9.0)
+    fast = LaterChange(event=7, before=second.before, after=second.after, during=second.during, early_rate=12.0)
     c = classify(P(), stable, [P()], [], [fast], exponential_rate=10.0)
     assert c.mechanism == "unclassified" and "not slower" in c.reason
     # stable and nothing later makes it unstable
     c = classify(P(), stable, [P()], [], [], exponential_rate=10.0)
     assert c.mechanism == "unclassified" and "stable after the trigger" in c.reason
+
+
+def test_instability_of_the_motion_itself():
+    """Both predictions stable, but the DEM velocity has v k_tot v < 0 at
+    min_negative probes or more: unstable (Eq. 24 for the actual motion);
+    a single negative probe (a vibration) is not enough."""
+    after = P(vthkvth_over_vthvth=0.3, vthktotvth_over_vthvth=0.05)
+    c = classify(P(), after, [P(vktotv_over_vv=-0.1), P(vktotv_over_vv=0.2), P(vktotv_over_vv=-0.3)], [], [])
+    assert c.mechanism == "instability" and "DEM velocity" in c.reason
+    c = classify(P(), after, [P(vktotv_over_vv=-0.1), P(vktotv_over_vv=0.2)], [], [])
+    assert c.mechanism == "unclassified"
 
 
 def test_unanalysable_probe_is_unclassified():

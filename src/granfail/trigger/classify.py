@@ -26,13 +26,18 @@ Rules, in this order (every threshold is a field of :class:`ClassifyCriterion`):
    at least ``follow_fraction`` of the way from its value just after the
    trigger to the quasi-static prediction (the grains have inertia: their
    velocity turns toward the unstable direction over a few vibration
-   periods, and later status changes may interrupt it).
+   periods, and later status changes may interrupt it). Also when both
+   predictions are positive but the DEM velocity itself has
+   ``v k_tot v < 0`` (Eq. 24 read for the actual motion) at
+   ``min_negative`` or more of the ``during`` probes: the motion is
+   unstable although the quasi-static velocity is not.
 3. **ambushed** (Sec. V C, Fig. 15): the packing is still stable just after
    the trigger (both forms positive, no new nontrivial null mode), the
    kinetic energy starts its rise slower than exponentially (its log-rate
    from the trigger to the second change is below ``slow_rise_factor``
-   times the rate of the exponential phase), and a later change during the
-   rise satisfies rule 1 or 2; that change is reported as the second event.
+   times the rate of the exponential phase that follows: with the default
+   1, simply slower), and a later change during the rise satisfies rule 1
+   or 2; that change is reported as the second event.
 4. otherwise **unclassified**, with the reason.
 
 Where a rule cannot be evaluated (a probe without contacts, no spectrum) it
@@ -59,8 +64,9 @@ class ClassifyCriterion:
     follow_time: float = 0.2
     overlap_min: float = 0.9
     follow_fraction: float = 0.5
-    slow_rise_factor: float = 0.5
+    slow_rise_factor: float = 1.0
     max_later_changes: int = 40
+    min_negative: int = 2
 
     def __post_init__(self):
         for k in ("follow_time", "slow_rise_factor"):
@@ -71,6 +77,8 @@ class ClassifyCriterion:
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and 0 < v <= 1):
                 raise ValueError(f"{k}={v!r}: must be in (0, 1]")
+        if not (isinstance(self.min_negative, int) and self.min_negative >= 1):
+            raise ValueError(f"min_negative={self.min_negative!r}: must be an integer >= 1")
         if not (isinstance(self.max_later_changes, int) and self.max_later_changes >= 0):
             raise ValueError(f"max_later_changes={self.max_later_changes!r}: must be an integer >= 0")
 
@@ -133,6 +141,11 @@ def _instability_rule(after: Probe, during, c: ClassifyCriterion):
     k, kt = after.vthkvth_over_vthvth, after.vthktotvth_over_vthvth
     if not _finite(k):
         return False, "v_th k v_th undefined just after the trigger"
+    neg = [p.time for p in during if p.ok and _finite(p.vktotv_over_vv) and p.vktotv_over_vv < 0]
+    if k >= 0 and (not _finite(kt) or kt >= 0) and len(neg) >= c.min_negative:
+        # the quasi-static prediction is stable, but the grains' own motion is not (Eq. 24 for the DEM v)
+        return True, (f"v k_tot v < 0 for the DEM velocity at {len(neg)} of {len(during)} probes within "
+                      f"{c.follow_time:g} (v_th k_tot v_th = {kt:.3g} > 0)")
     if k < 0:
         form, label = "vkv_over_vv", "v_th k v_th < 0"
     elif _finite(kt) and kt < 0:
@@ -205,6 +218,7 @@ def classify(before: Probe, after: Probe, during: list, overlaps: list, later: l
                               f"{exponential_rate:.3g}); the later change brings {m2}: {why2}",
                               second_event=lc.event, second_mechanism=m2, max_overlap=best, new_null_modes=new,
                               early_rate=early_rate, exponential_rate=exponential_rate)
-    out.reason = (f"stable after the trigger and none of the {len(later)} later change(s) examined brings a null "
-                  "mode or an instability")
+    out.reason = (f"stable after the trigger (v_th k v_th = {after.vthkvth_over_vthvth:.3g}, v_th k_tot v_th = "
+                  f"{after.vthktotvth_over_vthvth:.3g}) and none of the {len(later)} later change(s) examined brings "
+                  "a null mode or an instability")
     return out
