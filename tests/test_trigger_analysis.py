@@ -190,12 +190,12 @@ def test_ambushed_rule():
 
 def test_instability_of_the_motion_itself():
     """Both predictions stable, but the DEM velocity has v k_tot v < 0 at
-    min_negative probes or more: unstable (Eq. 24 for the actual motion);
-    a single negative probe (a vibration) is not enough."""
+    half of the probes or more: unstable (Eq. 24 for the actual motion);
+    an occasional negative probe (a vibration) is not enough."""
     after = P(vthkvth_over_vthvth=0.3, vthktotvth_over_vthvth=0.05)
     c = classify(P(), after, [P(vktotv_over_vv=-0.1), P(vktotv_over_vv=0.2), P(vktotv_over_vv=-0.3)], [], [])
     assert c.mechanism == "instability" and "DEM velocity" in c.reason
-    c = classify(P(), after, [P(vktotv_over_vv=-0.1), P(vktotv_over_vv=0.2)], [], [])
+    c = classify(P(), after, [P(vktotv_over_vv=-0.1), P(vktotv_over_vv=0.2), P(vktotv_over_vv=0.3)], [], [])
     assert c.mechanism == "unclassified"
 
 

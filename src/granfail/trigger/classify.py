@@ -28,9 +28,10 @@ Rules, in this order (every threshold is a field of :class:`ClassifyCriterion`):
    velocity turns toward the unstable direction over a few vibration
    periods, and later status changes may interrupt it). Also when both
    predictions are positive but the DEM velocity itself has
-   ``v k_tot v < 0`` (Eq. 24 read for the actual motion) at
-   ``min_negative`` or more of the ``during`` probes: the motion is
-   unstable although the quasi-static velocity is not.
+   ``v k_tot v < 0`` (Eq. 24 read for the actual motion) at a fraction
+   ``follow_fraction`` or more of the ``during`` probes: the motion is
+   unstable although the quasi-static velocity is not (a vibration of a
+   nonsymmetric k makes single probes negative; persistence is asked).
 3. **ambushed** (Sec. V C, Fig. 15): the packing is still stable just after
    the trigger (both forms positive, no new nontrivial null mode), the
    kinetic energy starts its rise slower than exponentially (its log-rate
@@ -66,7 +67,6 @@ class ClassifyCriterion:
     follow_fraction: float = 0.5
     slow_rise_factor: float = 1.0
     max_later_changes: int = 40
-    min_negative: int = 2
 
     def __post_init__(self):
         for k in ("follow_time", "slow_rise_factor"):
@@ -77,8 +77,6 @@ class ClassifyCriterion:
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and 0 < v <= 1):
                 raise ValueError(f"{k}={v!r}: must be in (0, 1]")
-        if not (isinstance(self.min_negative, int) and self.min_negative >= 1):
-            raise ValueError(f"min_negative={self.min_negative!r}: must be an integer >= 1")
         if not (isinstance(self.max_later_changes, int) and self.max_later_changes >= 0):
             raise ValueError(f"max_later_changes={self.max_later_changes!r}: must be an integer >= 0")
 
@@ -141,10 +139,11 @@ def _instability_rule(after: Probe, during, c: ClassifyCriterion):
     k, kt = after.vthkvth_over_vthvth, after.vthktotvth_over_vthvth
     if not _finite(k):
         return False, "v_th k v_th undefined just after the trigger"
-    neg = [p.time for p in during if p.ok and _finite(p.vktotv_over_vv) and p.vktotv_over_vv < 0]
-    if k >= 0 and (not _finite(kt) or kt >= 0) and len(neg) >= c.min_negative:
+    forms = [p.vktotv_over_vv for p in during if p.ok and _finite(p.vktotv_over_vv)]
+    neg = sum(1 for x in forms if x < 0)
+    if k >= 0 and (not _finite(kt) or kt >= 0) and forms and neg / len(forms) >= c.follow_fraction:
         # the quasi-static prediction is stable, but the grains' own motion is not (Eq. 24 for the DEM v)
-        return True, (f"v k_tot v < 0 for the DEM velocity at {len(neg)} of {len(during)} probes within "
+        return True, (f"v k_tot v < 0 for the DEM velocity at {neg} of {len(forms)} probes within "
                       f"{c.follow_time:g} (v_th k_tot v_th = {kt:.3g} > 0)")
     if k < 0:
         form, label = "vkv_over_vv", "v_th k v_th < 0"
