@@ -248,3 +248,14 @@ def test_net_changes_and_kind():
     # a contact that comes back where it was drops out
     assert trigger_kind([ch(1, 2, "sticking", "sliding+", 0.0), ch(1, 2, "sliding+", "sticking", 0.01),
                          ch(5, 6, "open", "sticking", 0.01)]) == "closing"
+
+
+def test_scene_trigger(tmp_path):
+    import granfail as gf
+    scene = gf.Scene(n=16, seed=2)
+    with pytest.raises(ValueError, match="load\\(out=PATH\\) first"):
+        scene.trigger()
+    scene.load(gf.LoadingProtocol(t_max=5.0), out=str(tmp_path / "run.h5"))
+    rep = scene.trigger()
+    assert isinstance(rep, gf.TriggerReport) and rep.status == "no-failure"
+    assert not (tmp_path / "trigger.json").exists()  # the API call writes nothing

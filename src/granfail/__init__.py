@@ -21,9 +21,10 @@ from .protocols import (LoadCheckpoint, LoadingProtocol, LoadInterrupted, LoadRe
                         PreparationReport, load, prepare)
 from .recording import RunFileError, RunWriter  # noqa: E402
 from .runfile import RunFile  # noqa: E402
-from .api import RunOutcome, Scene, resume_run, run_to_folder  # noqa: E402
+from .api import RunOutcome, Scene, TriggerOptions, TriggerReport, resume_run, run_to_folder, trigger_run  # noqa: E402
+from .trigger.analysis import analyse_run as analyse_trigger  # noqa: E402
 
-__all__ = ["__version__", "ContactLaw", "ParameterError", "SceneParams", "WallSpec", "State", "initial_state",
+__all__ = ["__version__", "TriggerOptions", "TriggerReport", "trigger_run", "analyse_trigger", "ContactLaw", "ParameterError", "SceneParams", "WallSpec", "State", "initial_state",
            "EventLog", "ContactNetwork", "contact_network", "FailureCriterion", "LoadingProtocol", "LoadResult",
            "PreparationProtocol", "PreparationReport", "load", "prepare", "RunFile", "RunFileError", "RunWriter",
            "Scene", "LoadCheckpoint", "LoadInterrupted", "RunOutcome", "run_to_folder", "resume_run"]

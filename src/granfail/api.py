@@ -202,6 +202,7 @@ class Scene:
         self.params = params if params is not None else from_mapping(kw)
         self.state = None
         self.preparation: PreparationReport | None = None
+        self.run_path: str | None = None
 
     def prepare(self, protocol: PreparationProtocol = PreparationProtocol(), progress=None) -> PreparationReport:
         """Run the preparation of Sec. II D from a fresh initial state."""
@@ -229,6 +230,16 @@ class Scene:
             return result
         finally:
             writer.close(complete=ok)
+            if ok:
+                self.run_path = os.fspath(out)
+
+    def trigger(self, options: TriggerOptions | None = None, progress=None) -> TriggerReport:
+        """The trigger analysis (:func:`granfail.trigger.analysis.analyse_run`)
+        of the run this scene wrote with ``load(out=...)``; nothing is written."""
+        if self.run_path is None:
+            raise ValueError("Scene.trigger needs a run file: load(out=PATH) first (the analysis replays "
+                             "the failure window from the run's snapshots)")
+        return analyse_run(self.run_path, options or TriggerOptions(), progress=progress)
 
 
 __all__ += ["LoadInterrupted"]
