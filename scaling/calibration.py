@@ -51,7 +51,9 @@ VARIANTS = {
 
 #: values reported by the paper for N = 16 (Sec. II D and Sec. IV)
 PAPER = {"ke_after_compression": "(6.9 +- 0.1)e-8", "ke_after_settling": "(3.0 +- 6.1)e-9",
-         "R_trigger": "1.08 +- 0.70", "t_trigger": "734 +- 436"}
+         "R_trigger": "1.08 +- 0.70", "t_trigger": "734 +- 436",
+         "mechanisms": "ambushed 4, null mode (vkv = 0) 14, instability 8 (Table II)",
+         "circuits": {"3": 1.58, "4": 3.62, "5": 1.65, "6": 0.15, "7": 0.12, "8": 0.0, "9": 0.0}}
 
 #: the keys of a per-seed result taken from the run's summary.json
 RUN_KEYS = ("failure_detected", "failure_time", "R_failure", "ke_after_compression", "ke_after_settling",
@@ -256,7 +258,7 @@ def markdown(table: dict) -> str:
                      f"{_pm(s.get('t_trigger'), '{:.0f}')} | {mech} |")
     lines += ["", "Paper (N = 16, 26 seeds): E_kin after compression " + PAPER["ke_after_compression"]
               + ", after settling " + PAPER["ke_after_settling"] + ", R_trigger " + PAPER["R_trigger"]
-              + ", t_trigger " + PAPER["t_trigger"] + "."]
+              + ", t_trigger " + PAPER["t_trigger"] + "; mechanisms " + PAPER["mechanisms"] + "."]
     circ = {n: s["circuits"] for n, s in table["variants"].items() if s.get("circuits")}
     if circ:
         keys = sorted({k for c in circ.values() for k in c}, key=lambda k: (not k.isdigit(), k.zfill(3)))
@@ -264,6 +266,8 @@ def markdown(table: dict) -> str:
                   "| variant | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
         for n, c in circ.items():
             lines.append(f"| {n} | " + " | ".join(_pm(c.get(k)) for k in keys) + " |")
+        paper = PAPER["circuits"]
+        lines.append("| paper (Table III) | " + " | ".join(f"{paper[k]:.2f}" if k in paper else "" for k in keys) + " |")
     else:
         lines += ["", "Circuits (Table III): n/a (no trigger analysis in these runs yet)."]
     return "\n".join(lines) + "\n"
