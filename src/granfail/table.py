@@ -11,7 +11,8 @@ packings by N and prints, each beside the value of the paper
 * Table II: how many packings fail through each trigger mechanism, with a
   68.27 % (one sigma) Wilson score interval of the fraction;
 * the kinds of status change at the trigger (Sec. V E);
-* Table III: mean number of circuits of each length at the trigger;
+* Table III: mean number of circuits of each length at the trigger, and at
+  the loading start (``circuits_initial``);
 * Table IV: mean number of nontrivial null modes before, at and during failure;
 * Table V: beta and the contributions to the second derivative of E_kin;
 * the means and standard deviations of t_trigger, R_trigger, the initial
@@ -109,6 +110,7 @@ class GroupTable:
     mechanisms: list = field(default_factory=list)  # CountRow, Table II
     kinds: list = field(default_factory=list)  # CountRow, Sec. V E
     circuits: list = field(default_factory=list)  # MeanRow, Table III
+    circuits_initial: list = field(default_factory=list)  # MeanRow, Table III at the loading start
     null_modes: list = field(default_factory=list)  # MeanRow, Table IV
     energy_total_fit: list = field(default_factory=list)  # MeanRow, Table V
     energy_best_fit: list = field(default_factory=list)
@@ -185,6 +187,8 @@ def tabulate_group(n: int, summaries: list) -> GroupTable:
     paper_c.update({k: PV.Stat(v, None, PV.CIRCUIT_PARITY_SOURCE) for k, v in PV.CIRCUIT_PARITY.get(n, {}).items()})
     g.circuits = [_mean_row(k, [_sub(s, "circuits", k) for s in summaries], size, paper_c.get(k))
                   for k in CIRCUIT_KEYS]
+    g.circuits_initial = [_mean_row(k, [_sub(s, "circuits_initial", k) for s in summaries], size, paper_c.get(k))
+                          for k in CIRCUIT_KEYS]
     paper_nm = PV.NULL_MODES.get(n, {})
     g.null_modes = [_mean_row(k, [s.get(f"null_modes_{k}") for s in summaries], size,
                               PV.Stat(paper_nm[k], None, PV.NULL_MODES_SOURCE) if k in paper_nm else None)
@@ -299,6 +303,7 @@ def format_report(rep: TableReport) -> str:
         lines += _count_lines("Kinds of status change at the trigger", g.kinds,
                               PV.STATUS_CHANGE_SOURCE if g.n == 16 else "")
         lines += _mean_lines("Table III: circuits per packing at the trigger", g.circuits)
+        lines += _mean_lines("Table III: circuits per packing at the loading start", g.circuits_initial)
         lines += _mean_lines("Table IV: nontrivial null modes (t_trigger - 0.2, t_trigger, t_trigger + 0.2)",
                              g.null_modes)
         lines += _mean_lines("Table V, total fit: beta (Eq. 28) and contributions to d2E_kin/dt2 (%)",

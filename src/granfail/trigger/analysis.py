@@ -173,7 +173,7 @@ class StatusChange:
 SUMMARY_KEYS = ("t_trigger", "R_trigger", "trigger_mechanism", "trigger_reason", "trigger_status_change",
                 "trigger_kind", "second_status_change", "second_mechanism", "beta_total_fit", "beta_best_fit",
                 "beta_theory", "energy_contributions", "H_initial", "H_before", "H_at", "H_after",
-                "null_modes_before", "null_modes_at", "null_modes_during", "circuits", "nf_dot_nv",
+                "null_modes_before", "null_modes_at", "null_modes_during", "circuits", "circuits_initial", "nf_dot_nv",
                 "trigger_analysis_time")
 
 
@@ -209,6 +209,7 @@ class TriggerReport:
     after: Probe | None = None
     table: dict = field(default_factory=dict)      # probes at t_trigger - offset / + offset
     circuits: dict = field(default_factory=dict)
+    circuits_initial: dict = field(default_factory=dict)
     max_overlap: float = math.nan
     series: dict = field(default_factory=dict, repr=False)
     fine: dict = field(default_factory=dict, repr=False)
@@ -247,8 +248,8 @@ class TriggerReport:
             "H_before": num(before.H if before else math.nan), "H_at": num(self.after.H if self.after else math.nan),
             "H_after": num(after.H if after else math.nan),
             "null_modes_before": nm(before), "null_modes_at": nm(self.after), "null_modes_during": nm(after),
-            "circuits": {k: v for k, v in self.circuits.items() if k in ("3", "4", "5", "6", "7", "8", "9", ">9",
-                                                                          "even", "odd", "total")} or None,
+            "circuits": _circuit_counts(self.circuits),
+            "circuits_initial": _circuit_counts(self.circuits_initial),
             "nf_dot_nv": num(self.before.nf_dot_nv if self.before else math.nan),
             "trigger_analysis_time": self.wall_time,
         }
@@ -268,6 +269,10 @@ class TriggerReport:
                         **{f"table_{k}": probe(v) for k, v in self.table.items()}},
              "circuits_detail": self.circuits, "series": self.series, "budget": self.budget, "fine": self.fine}
         return d
+
+
+def _circuit_counts(c: dict) -> dict | None:
+    return {k: v for k, v in c.items() if k in ("3", "4", "5", "6", "7", "8", "9", ">9", "even", "odd", "total")} or None
 
 
 def _probe_series(probes: list, t_trigger: float) -> dict:
@@ -391,7 +396,9 @@ class _Analysis:
         net = contact_network(before_state)
         rep.circuits = network_circuits(net, rattlers=rp_rattlers(net)).to_dict()
         start = rf.snapshot(rf.snapshot_names()[0])
-        rep.H_initial = float(hyperstaticity(contact_network(start), law=self.params.contact, max_dense=0)["H"])
+        net0 = contact_network(start)
+        rep.H_initial = float(hyperstaticity(net0, law=self.params.contact, max_dense=0)["H"])
+        rep.circuits_initial = network_circuits(net0, rattlers=rp_rattlers(net0)).to_dict()
         rep.replay_steps = rp.steps_advanced
         return rep
 
