@@ -75,14 +75,20 @@ def test_rerun_skips_finished_seeds_and_extends_the_range(tmp_path):
 
 def test_sigkill_then_rerun_equals_the_uninterrupted_ensemble(tmp_path, reference):
     _, ref = reference
-    out = tmp_path / "e"
-    p = _cli("ensemble", "--seeds", "0-2", "--out", str(out), *CLI_FAST, wait=False)
-    try:
-        _wait_for(lambda: _has_checkpoint(out, 1) or p.poll() is not None)
-    finally:
-        p.send_signal(signal.SIGKILL)
-        p.communicate(timeout=60)
-    assert E.seed_state(E.seed_folder(str(out), 1)) == "partial", "the kill must hit seed 1 mid-run"
+    # the kill must land while seed 1 is under way; on a loaded machine the
+    # poll can see its first checkpoint late, after it finished: try again
+    for attempt in range(4):
+        out = tmp_path / f"e{attempt}"
+        p = _cli("ensemble", "--seeds", "0-2", "--out", str(out), *CLI_FAST, wait=False)
+        try:
+            _wait_for(lambda: _has_checkpoint(out, 1) or p.poll() is not None)
+        finally:
+            p.send_signal(signal.SIGKILL)
+            p.communicate(timeout=60)
+        if E.seed_state(E.seed_folder(str(out), 1)) == "partial":
+            break
+    else:
+        pytest.fail("in 4 attempts the kill never hit seed 1 mid-run")
     t0 = os.stat(out / "seed-000000" / "summary.json").st_mtime_ns
     rc, _, err = _cli("ensemble", "--seeds", "0-2", "--out", str(out), *CLI_FAST)
     assert rc == 0, err
