@@ -18,7 +18,7 @@ from granfail.trigger.budget import contributions
 from granfail.trigger.classify import ClassifyCriterion, LaterChange, classify
 from granfail.trigger.energy import GrowthFit
 from granfail.trigger.onset import OnsetCriterion, failure_crossings
-from granfail.trigger.probe import Probe
+from granfail.trigger.probe import Probe, probe_state
 from granfail.trigger.replay import Replay
 
 
@@ -259,3 +259,32 @@ def test_scene_trigger(tmp_path):
     rep = scene.trigger()
     assert isinstance(rep, gf.TriggerReport) and rep.status == "no-failure"
     assert not (tmp_path / "trigger.json").exists()  # the API call writes nothing
+
+
+def test_probe_sparse_path_agrees_with_lapack(failed_run):
+    """The PETSc/SLEPc path of a probe (forced with dense_limit=0) against
+    LAPACK on the same state: the same null-mode counts, the same quadratic
+    forms of the DEM velocity (same k), and v_th forms within the bound of
+    the pseudoinverse's residual check: |k v - P f| <= 1e-8 |f| gives a
+    relative error of v_th up to 1e-8 sigma_max / sigma_min+ (the smallest
+    nonzero singular value), and the forms are quadratic in it."""
+    from granfail.spectrum import NULL_RTOL
+    from granfail.stiffness import assemble_coo, dof_map
+    from granfail.contacts import contact_network
+    out, o = failed_run
+    with RunFile(out) as rf:
+        proto = loading_protocol_from_dict(rf.meta["loading"])
+        name = [r[0] for r in rf.snapshot_info() if r[3] == "pre_failure"][0]
+        state, t0, params = rf.snapshot(name), rf.t_start, rf.params
+    dense = probe_state(state, params, proto, t0, spectrum=True)
+    sparse = probe_state(state, params, proto, t0, spectrum=True, dense_limit=0)
+    assert (dense.null_total, dense.null_nontrivial) == (sparse.null_total, sparse.null_nontrivial)
+    for k in ("vkv_over_vv", "vktotv_over_vv", "imbalance", "load", "vkv", "geometric", "H"):
+        assert getattr(sparse, k) == pytest.approx(getattr(dense, k), rel=1e-12, abs=1e-300), k
+    net = contact_network(state)
+    kd = assemble_coo(net, params.contact, dof_map(net))[0].toarray()
+    sv = np.linalg.svd(kd, compute_uv=False)
+    nonzero = sv[sv > NULL_RTOL * sv[0]]
+    bound = 4 * 1e-8 * sv[0] / nonzero.min()
+    for k in ("vthkvth_over_vthvth", "vthktotvth_over_vthvth"):
+        assert abs(getattr(sparse, k) - getattr(dense, k)) <= bound * abs(getattr(dense, k)) + 1e-300, k
