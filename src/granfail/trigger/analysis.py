@@ -440,20 +440,20 @@ class _Analysis:
         states = self.replay.states_at(steps)
         return [self.probe(s) for s in states], [overlap_with(after, s) for s in states]
 
-    def later_changes(self, ev, te, comp, t_trigger, t_failure) -> list:
-        """The status changes after the trigger up to failure, probed for the ambushed rule."""
+    def later_changes(self, ev, te, comp, t_trigger, t_failure):
+        """The status changes after the trigger up to failure, probed for the
+        ambushed rule one at a time as the rule asks for them (a generator:
+        the rule stops at the first that decides, so the later ones cost
+        nothing)."""
         o = self.o
         idx = [k for k in np.nonzero((te > t_trigger) & (te <= t_failure))[0] if k not in comp]
-        idx = sorted(idx, key=lambda k: (int(ev.step[k]), k))[:o.rules.max_later_changes]
-        out = []
-        for k in idx:
+        for k in sorted(idx, key=lambda k: (int(ev.step[k]), k))[:o.rules.max_later_changes]:
             step = int(ev.step[k])
             before = self.probe(self.replay.state_at(step - 1), spectrum=True)
             after = self.probe(self.replay.state_at(step), spectrum=True)
             during, overlaps = self.follow(after, step, points=5)
-            out.append(LaterChange(event=int(k), before=before, after=after, during=during, overlaps=overlaps,
-                                   early_rate=_log_rate(self.t, self.e, t_trigger, float(te[k]))))
-        return out
+            yield LaterChange(event=int(k), before=before, after=after, during=during, overlaps=overlaps,
+                              early_rate=_log_rate(self.t, self.e, t_trigger, float(te[k])))
 
     def fit(self, rep: TriggerReport) -> None:
         """Total fit, then the best fit searched in the later part of the

@@ -182,7 +182,8 @@ def classify(before: Probe, after: Probe, during: list, overlaps: list, later: l
     """Apply the rules of the module docstring.
 
     ``exponential_rate``: beta of the exponential phase (the total fit);
-    ``later``: :class:`LaterChange` objects in time order.
+    ``later``: :class:`LaterChange` objects in time order (any iterable;
+    it is consumed only as far as the rules need).
     """
     c = criterion
     if not (before.ok and after.ok):
@@ -199,7 +200,9 @@ def classify(before: Probe, after: Probe, during: list, overlaps: list, later: l
     if not stable:
         out.reason = f"neither rule decides: {why}"
         return out
-    for lc in later:
+    examined = 0
+    for lc in later:  # may be a generator: examined in order, stopping at the first that decides
+        examined += 1
         m2, why2, _, _ = _unstable(lc.before, lc.after, lc.during, lc.overlaps, c)
         if not m2:
             continue
@@ -218,6 +221,6 @@ def classify(before: Probe, after: Probe, during: list, overlaps: list, later: l
                               second_event=lc.event, second_mechanism=m2, max_overlap=best, new_null_modes=new,
                               early_rate=early_rate, exponential_rate=exponential_rate)
     out.reason = (f"stable after the trigger (v_th k v_th = {after.vthkvth_over_vthvth:.3g}, v_th k_tot v_th = "
-                  f"{after.vthktotvth_over_vthvth:.3g}) and none of the {len(later)} later change(s) examined brings "
+                  f"{after.vthktotvth_over_vthvth:.3g}) and none of the {examined} later change(s) examined brings "
                   "a null mode or an instability")
     return out
