@@ -35,7 +35,7 @@ import numpy as np
 
 from ..circuits import network_circuits
 from ..config import loading_protocol_from_dict
-from ..contacts import OPEN, STATUS_NAMES, STICKING, contact_network, is_sliding
+from ..contacts import OPEN, STATUS_NAMES, STICKING, contact_network, find_rattlers, is_sliding
 from ..protocols import loading_force
 from ..runfile import RunFile
 from ..stiffness import hyperstaticity
@@ -364,7 +364,7 @@ class _Analysis:
         rep.R_trigger = (loading_force(self.params, self.proto, tt) - self.params.f0) / self.params.f0
         need = min([c.t for c in rep.changes] + [tt]) - max(o.table_offset, o.series_before) - 2 * self.dt
         if rp.step_of(need) < rp.start_step:  # the rise began before the replayed window: start earlier
-            snap = rf.snapshot_before(need) or rf.snapshot_info()[0][:1] + (0.0, "start")
+            snap = rf.snapshot_before(need) or (rf.snapshot_names()[0],)  # else the loading start
             self.replay = rp = Replay(rf.snapshot(snap[0]), self.params, self.proto, self.t_start,
                                       anchor_interval=0.25)
         self.progress("probing the trigger")
@@ -394,11 +394,11 @@ class _Analysis:
         rep.series = _probe_series([self.probe(s) for s in rp.states_at([rp.step_of(x) for x in grid])], tt)
         rep.state_before = before_state = rp.state_at(first_step - 1)
         net = contact_network(before_state)
-        rep.circuits = network_circuits(net, rattlers=rp_rattlers(net)).to_dict()
+        rep.circuits = network_circuits(net, rattlers=_rattlers(net)).to_dict()
         start = rf.snapshot(rf.snapshot_names()[0])
         net0 = contact_network(start)
         rep.H_initial = float(hyperstaticity(net0, law=self.params.contact, max_dense=0)["H"])
-        rep.circuits_initial = network_circuits(net0, rattlers=rp_rattlers(net0)).to_dict()
+        rep.circuits_initial = network_circuits(net0, rattlers=_rattlers(net0)).to_dict()
         rep.replay_steps = rp.steps_advanced
         return rep
 
@@ -498,8 +498,8 @@ class _Analysis:
             rep.budget[name] = _probe_series(probes, rep.t_trigger)
 
 
-def rp_rattlers(net):
-    from ..contacts import find_rattlers
+def _rattlers(net):
+    """Rattler mask of a network (Sec. III A), for the circuit count."""
     return find_rattlers(net.n, net.i, net.j, net.wall_grain)
 
 
