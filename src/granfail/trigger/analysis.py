@@ -337,6 +337,17 @@ class _Analysis:
                     staircase = (f"staircase: failure confirmed at {tf:.6g} after bumps that keep E_kin above "
                                  f"its background; onset against the last {o.staircase_window:g}; ")
                     onset, fs, tf = o2, fs2, o2.t_failure
+        if not onset.ok:
+            # no rise stands out of the raised level either (a slow flow, E_kin never
+            # far above the level it jumped to): the failure began at the first crossing
+            # after which E_kin stays above its background up to the confirmed failure
+            first = self.flow_start(ser, tf)
+            if first is not None:
+                o2, fs2 = self.onset_near(ser, first)
+                if o2.ok:
+                    staircase = (f"slow failure: confirmed at {tf:.6g}; E_kin stays above its background from "
+                                 f"the crossing at {first:.6g} on; ")
+                    onset, fs, tf = o2, fs2, first
         rep = TriggerReport(status="ok", t_failure=tf, fine={"t": fs.time, "ekin": fs.ekin}, reason=staircase)
         rep.onset = {k: v for k, v in onset.to_dict().items() if k != "criterion"}
         rp = self.replay
@@ -416,6 +427,21 @@ class _Analysis:
         self.t = np.concatenate([ser["time"][keep], fs.time])
         self.e = np.concatenate([ser["ekin"][keep], fs.ekin])
         return find_onset(self.t, self.e, criterion or o.onset, t_failure=tf), fs
+
+    def flow_start(self, ser, tf: float) -> float | None:
+        """The earliest crossing of the onset criterion within two background
+        windows before ``tf`` after which E_kin never comes back to
+        ``background_factor`` times the background before that crossing."""
+        c = self.o.onset
+        t, e = ser["time"], ser["ekin"]
+        for k in failure_crossings(t, e, c):
+            if not (tf - 2 * c.background_window <= t[k] < tf):
+                continue
+            sel = (t >= t[k] - c.background_gap - c.background_window) & (t <= t[k] - c.background_gap)
+            bg = float(np.median(e[sel]))
+            if np.min(e[(t >= t[k]) & (t <= tf)]) > c.background_factor * bg:
+                return float(t[k])
+        return None
 
     def first_failure(self, ser) -> float:
         """The first crossing of the onset criterion in the coarse series that
