@@ -235,6 +235,8 @@ def _outputs(args, outcome, wall):
         _say(args, f"no failure detected ({s['stopped_because']}); {s['events']} events, {wall:.1f} s")
     if outcome.trigger is not None:
         _say(args, _trigger_line(outcome.trigger))
+        if not args.no_plot and outcome.trigger.status == "ok":
+            _draw_trigger(args, outcome.run_path, outcome.trigger)
     _say(args, f"wrote {outcome.run_path} and {os.path.join(os.path.dirname(outcome.run_path), 'summary.json')}")
     emit_json(args.json, s)
 
@@ -246,6 +248,15 @@ def _trigger_line(rep) -> str:
     return (f"trigger at loading time {rep.t_trigger:.4f} (R = {rep.R_trigger:.4f}): {rep.kind} [{ch}]; "
             f"mechanism {rep.mechanism} ({rep.reason}); beta = {rep.beta_total_fit:.3g} (total fit), "
             f"{rep.beta_theory:.3g} (Eq. 28); {rep.wall_time:.1f} s")
+
+
+def _draw_trigger(args, run_path, rep) -> None:
+    from .figures import FigureWriteError, MatplotlibMissing
+    try:
+        from .trigger_figures import plot_trigger_file
+        _say(args, f"figure: {plot_trigger_file(run_path, rep)}")
+    except (MatplotlibMissing, FigureWriteError, OSError, ValueError) as e:
+        _say(args, f"warning: trigger.png not drawn ({e})")
 
 
 def _trigger_options(args):
@@ -274,11 +285,7 @@ def cmd_trigger(args) -> int:
         rep = trigger_run(run_path, TriggerOptions(), progress=None if args.quiet else (lambda m: _say(args, m)))
         _say(args, f"{run_path}: {_trigger_line(rep)}")
         if not args.no_plot and rep.status == "ok":
-            try:
-                from .trigger_figures import plot_trigger_file
-                _say(args, f"figure: {plot_trigger_file(run_path, rep)}")
-            except (ImportError, OSError, ValueError) as e:
-                _say(args, f"warning: trigger.png not drawn ({e})")
+            _draw_trigger(args, run_path, rep)
         out.append(rep.summary())
     emit_json(args.json, out[0] if len(out) == 1 else out)
     return 0
