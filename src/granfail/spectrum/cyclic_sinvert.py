@@ -1,0 +1,98 @@
+"""``cyclic_sinvert``: singular triplets from the eigenvectors of the cyclic matrix
+``H = [[0, A], [A^T, 0]]`` (eigenvalues ``+-sigma``), shift-and-invert at
+``-target_rtol sigma_max`` with a MUMPS symmetric-indefinite factorisation; no
+squaring (see the :mod:`granfail.spectrum` docstring for why the polishing step).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..petsc import orthonormal
+from .krylov import eps_smallest, inverse_steps
+from .result import SMALL_RTOL, SubspaceMethod
+
+
+def _PETSc():
+    from .._petsc import PETSc
+    return PETSc
+
+
+def cyclic_matrix(A):
+    """H = [[0, A], [A^T, 0]] as an AIJ Mat with rows split like [A-rows; A^T-rows] per rank.
+
+    Returns (H, layout) with ``layout`` what :func:`split_cyclic` needs.
+    """
+    PETSc = _PETSc()
+    comm = A.getComm()
+    At = A.transpose(PETSc.Mat())
+    r0, r1 = A.getOwnershipRange()
+    n = A.getSize()[0]
+    comm_py = comm.tompi4py()
+    # global numbering of H: rank-blocked [u-part of rank p; v-part of rank p], so both halves stay local
+    sizes = comm_py.allgather(r1 - r0)
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+
+    def hidx(j, part):
+        # global index in A's numbering -> H index; part 0 = u (rows of A), 1 = v (columns of A)
+        owner = np.searchsorted(starts, j, side="right") - 1
+        return 2 * starts[owner] + part * np.asarray(sizes)[owner] + (j - starts[owner])
+    m_local = 2 * (r1 - r0)
+    ai, aj, av = A.getValuesCSR()
+    ti, tj, tv = At.getValuesCSR()
+    indptr = np.concatenate([ai, ai[-1] + ti[1:]])
+    cols = np.concatenate([hidx(aj, 1), hidx(tj, 0)]).astype(PETSc.IntType)
+    vals = np.concatenate([av, tv])
+    H = PETSc.Mat().createAIJ(size=((m_local, 2 * n), (m_local, 2 * n)),
+                              csr=(indptr.astype(PETSc.IntType), cols, vals), comm=comm)
+    H.assemble()
+    H.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+    At.destroy()
+    return H, (starts, sizes)
+
+
+def split_cyclic(Y: np.ndarray, layout):
+    """Rows of H's eigenvectors -> (u-part, v-part) in A's global numbering."""
+    starts, sizes = layout
+    uidx = np.concatenate([2 * starts[p] + np.arange(sizes[p]) for p in range(len(sizes))])
+    vidx = np.concatenate([2 * starts[p] + sizes[p] + np.arange(sizes[p]) for p in range(len(sizes))])
+    return Y[uidx, :], Y[vidx, :]
+
+
+class CyclicSinvert(SubspaceMethod):
+    """Right and left subspaces from one EPS on H; the left block is that of the last right solve."""
+
+    def __init__(self, A, opts, knobs, smax, timer):
+        super().__init__(A, opts, knobs, smax, timer)
+        with timer("form"):
+            self.H, self.layout = cyclic_matrix(A)
+        self.target = -knobs.target_rtol * smax
+        self.eps = None
+        self.Y = None
+
+    def _solve(self, nev):
+        knobs, timer = self.knobs, self.timer
+        with timer("eps_right"):
+            # each sigma appears as +-sigma, so twice the pairs are needed
+            vals, Y, its, self.eps = eps_smallest(self.H, 2 * nev, self.target, self.opts, knobs.time_limit,
+                                                  self.eps)
+        self.its += its
+        with timer("block_right"):
+            # one inverse-iteration step (null/tiny eigenvectors projected out) damps what the
+            # stopping test leaves along the large eigenvalues of H, by |lambda_i - tau| / |lambda_j - tau|
+            small = np.abs(vals) < SMALL_RTOL * self.smax
+            Zh = orthonormal(Y[:, small])
+            Y = np.hstack([Zh, inverse_steps(self.eps, Y[:, ~small], 1, deflate=Zh)])
+        self.Y = Y
+        return Y
+
+    def right(self, nev):
+        return split_cyclic(self._solve(nev), self.layout)[1]
+
+    def left(self, nev):
+        Y = self.Y if self.Y is not None else self._solve(nev)
+        return split_cyclic(Y, self.layout)[0]
+
+    def destroy(self):
+        if self.eps is not None:
+            self.eps.destroy()
+        self.H.destroy()

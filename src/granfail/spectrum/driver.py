@@ -1,0 +1,288 @@
+"""The driver: :func:`smallest_singular_triplets` (any method, the ``auto``
+fallback, the post-processing shared by all methods: Rayleigh-Ritz with A,
+left vectors, checks B1 of the :mod:`granfail.spectrum` docstring, the MUMPS
+cross-check) and the LAPACK reference :func:`dense_singular_triplets`.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Mapping
+
+import numpy as np
+
+from .._petsc import SolverOptions
+from ..petsc import apply, mumps_lu, rayleigh_ritz
+from .cross_sinvert import CrossSinvert
+from .cyclic_sinvert import CyclicSinvert
+from .lu_pinv import LuPinv
+from .result import (DEFAULT_METHOD, HINT, METHODS, NULL_RTOL, SMALL_RTOL, Knobs, SpectrumError, SpectrumResult,
+                     Timer, knob, null_count)
+from .slepc_svd import SlepcSVD
+
+
+def _PETSc():
+    from .._petsc import PETSc
+    return PETSc
+
+
+#: the class that computes the subspaces for each method name
+CLASSES = {name: SlepcSVD for name in METHODS}
+CLASSES.update(cross_sinvert=CrossSinvert, cyclic_sinvert=CyclicSinvert, lu_pinv=LuPinv)
+
+
+def sigma_max_estimate(A, its: int = 40) -> float:
+    """Largest singular value by power iteration on A^T A (a lower bound, typically within 1%).
+
+    The start vector depends only on the global index, so every rank count
+    gives the same iterates up to rounding.
+    """
+    x, y = A.createVecs()
+    r0, r1 = x.getOwnershipRange()
+    idx = np.arange(r0, r1)
+    x.setArray(1.0 + 0.5 * np.sin(1.0 + 0.7 * idx))
+    z = x.duplicate()
+    est = 0.0
+    nrm = x.norm()
+    if nrm == 0:
+        return 0.0
+    x.scale(1.0 / nrm)
+    for _ in range(its):
+        A.mult(x, y)
+        A.multTranspose(y, z)
+        nz = z.norm()
+        if nz == 0:
+            break
+        est = np.sqrt(nz)  # |A^T A x| -> sigma_max^2 for unit x
+        z.copy(x)
+        x.scale(1.0 / nz)
+    for v in (x, y, z):
+        v.destroy()
+    return float(est)
+
+
+def mumps_null_pivots(A, rtol: float, prefix: str, timer=None) -> int:
+    """Number of null pivots (INFOG(28)) of a MUMPS LU of A with ICNTL(24) = 1, CNTL(3) = ``rtol``.
+
+    The cross-check of the null dimension (options ``-<prefix>check_*``);
+    see :func:`granfail.petsc.mumps_null_pivot_detection` for the threshold.
+    """
+    PETSc = _PETSc()
+    ksp = None
+    try:
+        ksp, F = mumps_lu(A, prefix + "check_", rtol)
+        t0 = time.perf_counter()
+        ksp.setUp()
+        if timer is not None:
+            timer.t["mumps_lu"] = time.perf_counter() - t0
+            entries = int(F.getMumpsInfog(29))  # negative: in millions
+            timer.t["factor_entries"] = float(-entries * 1e6 if entries < 0 else entries)
+        return int(F.getMumpsInfog(28))
+    except PETSc.Error as exc:
+        raise SpectrumError(f"MUMPS null-pivot factorisation failed: {exc}") from exc
+    finally:
+        if ksp is not None:
+            ksp.destroy()
+
+
+def _is_symmetric(A, smax: float) -> bool:
+    """A == A^T up to rounding (k is symmetric while no contact slides)."""
+    PETSc = _PETSc()
+    At = A.transpose(PETSc.Mat())
+    try:
+        At.axpy(-1.0, A)
+        return At.norm(PETSc.NormType.FROBENIUS) <= 1e-14 * smax * math.sqrt(A.getSize()[0])
+    finally:
+        At.destroy()
+
+
+def smallest_singular_triplets(A, nsv: int = 10, comm=None, options_prefix: str = "granfail_svd_",
+                               method: str | None = None, want_left: bool = True,
+                               parameters: Mapping[str, Any] | None = None,
+                               null_rtol: float | None = None, mumps_check: bool | None = None,
+                               time_limit: float | None = None) -> SpectrumResult:
+    """The ``nsv`` smallest singular triplets of the square PETSc AIJ Mat ``A``.
+
+    ``A`` may live on any communicator (``comm`` is only checked against it).
+    ``method`` (else ``-<prefix>method``, else ``auto``) is one of
+    :data:`METHODS`; ``auto`` runs ``lu_pinv`` and, if that fails its checks,
+    ``cross_sinvert`` (the reason is kept in ``details["fallback"]``).
+    ``parameters`` override the method's default PETSc options (names
+    relative to ``options_prefix``); entries in the options database under
+    the prefix override both. Raises :class:`SpectrumError` when the solve
+    does not converge or fails its residual checks (B1), and ``ValueError``
+    for an unknown method or a bad argument. The result satisfies B1-B5 of
+    the :mod:`granfail.spectrum` docstring.
+    """
+    kw = dict(comm=comm, options_prefix=options_prefix, want_left=want_left, parameters=parameters,
+              null_rtol=null_rtol, mumps_check=mumps_check, time_limit=time_limit)
+    if method is None:
+        method = knob(SolverOptions(options_prefix, {}), "method", None) or DEFAULT_METHOD
+    if method != "auto":
+        return _smallest(A, nsv, method=method, **kw)
+    t0 = time.perf_counter()
+    try:
+        return _smallest(A, nsv, method="lu_pinv", **kw)
+    except SpectrumError as first:
+        try:
+            res = _smallest(A, nsv, method="cross_sinvert", **kw)
+        except SpectrumError as second:
+            raise SpectrumError(f"auto: lu_pinv failed ({first}); cross_sinvert failed too ({second})") from second
+        res.details["fallback"] = f"lu_pinv failed: {first}"
+        res.solver = "auto -> " + res.solver
+        res.wall_time = time.perf_counter() - t0
+        return res
+
+
+def _check_arguments(A, nsv, comm, method) -> int:
+    """Reject a bad call before any work; returns n."""
+    if comm is not None:
+        mine = A.getComm().tompi4py()
+        theirs = comm.tompi4py() if hasattr(comm, "tompi4py") else comm
+        if mine.Get_size() != theirs.Get_size():
+            raise ValueError("comm does not match the communicator of the matrix")
+    m, n = A.getSize()
+    if m != n:
+        raise ValueError(f"the matrix must be square, got {m} x {n}")
+    if not (isinstance(nsv, (int, np.integer)) and nsv >= 1):
+        raise ValueError(f"nsv={nsv!r}: must be a positive integer")
+    if method not in METHODS:
+        raise ValueError(f"unknown singular-value method {method!r}; choose one of auto, {', '.join(METHODS)}")
+    return n
+
+
+def _pair_left(A, solver, sig, Vr, U, small, symmetric: bool, method: str) -> None:
+    """Left vectors of the null/tiny group (step 4), written into U, Vr and sig in place.
+
+    They cannot be ``A v / sigma``: the smallest of A^T on the method's left
+    block, paired with the right ones by the SVD of ``U_g^T A V_g``.
+    """
+    # a symmetric A has the right vectors as left ones (up to the sign that the
+    # pairing below fixes), which saves the A A^T solve
+    Ul = Vr[:, small] if symmetric else solver.left(small.size)
+    if Ul is None or Ul.shape[1] < small.size:
+        raise SpectrumError(f"{method}: the left singular subspace has fewer vectors "
+                            f"({0 if Ul is None else Ul.shape[1]}) than there are null or tiny "
+                            f"singular values ({small.size})")
+    # the left vectors of the null/tiny group: smallest of A^T on span(Ul)
+    _, Ug, _ = rayleigh_ritz(A, Ul, transpose=True)
+    Ug = Ug[:, :small.size]
+    Vg = Vr[:, small]
+    # pair the two groups: SVD of the projected block U_g^T A V_g
+    M = Ug.T @ apply(A, Vg)
+    Pm, Sm, Qmt = np.linalg.svd(M)
+    order = np.argsort(Sm, kind="stable")
+    Vg = Vg @ Qmt.T[:, order]
+    Ug = Ug @ Pm[:, order]
+    Vr[:, small] = Vg
+    U[:, small] = Ug
+    sig[small] = np.linalg.norm(apply(A, Vg), axis=0)
+
+
+def _triplets(A, solver, nsv: int, n: int, knobs: Knobs, smax: float, want_left: bool, opts, method):
+    """Steps 3-4 and the residual check B1 on the method's subspaces: (sig, V, U, residuals, grown)."""
+    nev = min(int(nsv), n)
+    grown = False
+    while True:
+        V = solver.right(nev)
+        sig, Vr, P = rayleigh_ritz(A, V)
+        null_dim = null_count(sig, smax, knobs.null_rtol)
+        if null_dim < sig.shape[0] or nev >= n:
+            break
+        nev = min(2 * nev, n)  # every returned value is null: the null space may be larger
+        grown = True
+    k = max(min(int(nsv), sig.shape[0]), min(null_dim + 1, sig.shape[0]))
+    sig, Vr, P = sig[:k], Vr[:, :k], P[:, :k]
+    if sig.shape[0] < min(int(nsv), n):
+        raise SpectrumError(f"{method}: only {sig.shape[0]} of {nsv} singular triplets were obtained "
+                            + HINT.format(p=opts.prefix))
+    U = None
+    if want_left:
+        U = P.copy()
+        small = np.flatnonzero(sig < SMALL_RTOL * smax)
+        if small.size:
+            _pair_left(A, solver, sig, Vr, U, small, _is_symmetric(A, smax), method)
+        order = np.argsort(sig, kind="stable")
+        sig, Vr, U = sig[order], Vr[:, order], U[:, order]
+        r1 = np.linalg.norm(apply(A, Vr) - U * sig, axis=0)
+        r2 = np.linalg.norm(apply(A, U, transpose=True) - Vr * sig, axis=0)
+    else:
+        AV = apply(A, Vr)
+        r1 = np.linalg.norm(apply(A, AV, transpose=True) - Vr * sig ** 2, axis=0) / smax
+        r2 = np.zeros_like(r1)
+    residuals = np.column_stack([r1, r2])
+    worst = float(residuals.max())
+    if worst > knobs.residual_rtol * smax:
+        raise SpectrumError(
+            f"{method}: residual {worst:.3e} = {worst / smax:.2e} sigma_max exceeds the tolerance "
+            f"{knobs.residual_rtol:.1e} sigma_max; the triplets are not trustworthy "
+            + HINT.format(p=opts.prefix))
+    return sig, Vr, U, residuals, grown
+
+
+def _smallest(A, nsv, comm, options_prefix, method, want_left, parameters, null_rtol, mumps_check,
+              time_limit) -> SpectrumResult:
+    t_start = time.perf_counter()
+    PETSc = _PETSc()
+    n = _check_arguments(A, nsv, comm, method)
+    opts = SolverOptions(options_prefix, METHODS[method], parameters)
+    knobs = Knobs.from_options(opts, null_rtol=null_rtol, mumps_check=mumps_check, time_limit=time_limit)
+    timer = Timer()
+
+    with timer("sigma_max"):
+        smax = sigma_max_estimate(A, knobs.power_its)
+    if smax == 0.0:
+        raise SpectrumError("the matrix is zero: no singular values to resolve")
+
+    solver = CLASSES[method](A, opts, knobs, smax, timer)
+    try:
+        sig, Vr, U, residuals, grown = _triplets(A, solver, nsv, n, knobs, smax, want_left, opts, method)
+    except PETSc.Error as exc:
+        lines = [ln.strip("[0123456789] ") for ln in str(exc).splitlines()]
+        what = next((ln for ln in reversed(lines) if ln and " at ./" not in ln and "() at " not in ln), "")
+        raise SpectrumError(f"{method}: PETSc/SLEPc error {exc.ierr} during the solve: {what} "
+                            + HINT.format(p=opts.prefix)) from exc
+    finally:
+        solver.destroy()
+
+    null_dim = null_count(sig, smax, knobs.null_rtol)
+    null_mumps = solver.null_dim_mumps  # lu_pinv factors A with null-pivot detection anyway
+    if knobs.mumps_check and null_mumps is None:
+        with timer("mumps_check"):
+            null_mumps = mumps_null_pivots(A, knobs.mumps_null_rtol, options_prefix, timer)
+    opts.warn_unused(ignore=())
+    effective = opts.effective()
+    solver_text = (f"{method}: " + " ".join(f"-{opts.prefix}{k} {v}".rstrip() for k, v in sorted(effective.items()))
+                   + f" (target_rtol={knobs.target_rtol:g}, null_rtol={knobs.null_rtol:g})")
+    return SpectrumResult(
+        values=sig, right=Vr, left=U, residuals=residuals, sigma_max=smax, null_rtol=knobs.null_rtol,
+        null_dim=null_dim, null_dim_mumps=null_mumps, converged=True, solver=solver_text,
+        wall_time=time.perf_counter() - t_start, nsv_requested=int(nsv), n_iterations=solver.its,
+        method=method, options=effective, timings=dict(timer.t), grown=grown, details=solver.details())
+
+
+def dense_singular_triplets(A_dense, nsv: int = 10, null_rtol: float = NULL_RTOL) -> SpectrumResult:
+    """LAPACK reference (numpy.linalg.svd) with the same result type.
+
+    Returns the ``nsv`` smallest triplets, more if the null space is larger
+    (as the sparse driver does). ``A_dense`` is a numpy array or anything
+    with ``toarray()``.
+    """
+    t0 = time.perf_counter()
+    a = np.asarray(A_dense.toarray() if hasattr(A_dense, "toarray") else A_dense, dtype=float)
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        raise ValueError(f"the matrix must be square, got shape {a.shape}")
+    if not (isinstance(nsv, (int, np.integer)) and nsv >= 1):
+        raise ValueError(f"nsv={nsv!r}: must be a positive integer")
+    u, s, vt = np.linalg.svd(a)
+    smax = float(s[0]) if s.size else 0.0
+    order = np.argsort(s, kind="stable")
+    s, u, v = s[order], u[:, order], vt.T[:, order]
+    null_all = null_count(s, smax, null_rtol)
+    k = min(s.shape[0], max(int(nsv), null_all + 1))
+    s, u, v = s[:k], u[:, :k], v[:, :k]
+    res = np.column_stack([np.linalg.norm(a @ v - u * s, axis=0), np.linalg.norm(a.T @ u - v * s, axis=0)])
+    return SpectrumResult(values=s, right=v, left=u, residuals=res, sigma_max=smax, null_rtol=null_rtol,
+                          null_dim=null_count(s, smax, null_rtol), null_dim_mumps=None, converged=True,
+                          solver="dense LAPACK gesdd (numpy.linalg.svd)", wall_time=time.perf_counter() - t0,
+                          nsv_requested=int(nsv), method="dense", grown=k > nsv)

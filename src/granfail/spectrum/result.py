@@ -1,0 +1,230 @@
+"""What a singular-value solve returns and how it is configured: constants, the
+result and error types, the per-method PETSc defaults and the package-level knobs.
+
+The error bounds B1-B5 that a :class:`SpectrumResult` guarantees are stated in
+the :mod:`granfail.spectrum` package docstring.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
+
+import numpy as np
+
+from .._petsc import SolverOptions
+
+#: default relative null threshold: sigma < NULL_RTOL * sigma_max is null (B4)
+NULL_RTOL = 1e-10
+#: default residual check (B1 of the package docstring): both residuals <= RESIDUAL_RTOL * sigma_max
+RESIDUAL_RTOL = 1e-8
+#: singular values below this times sigma_max form the "null/tiny" group: their eigenvalues of the
+#: inverted operator are within a factor ~2 of the largest, 1/|tau| (tau = -(target_rtol sigma_max)^2);
+#: their left vectors come from A^T, the others' from A v / sigma (so only these are Rayleigh quotients, B2)
+SMALL_RTOL = 1e-6
+DEFAULT_METHOD = "auto"
+HINT = ("(run with -{p}eps_converged_reason -{p}eps_monitor, or -{p}svd_converged_reason for the svd_* "
+        "methods, to see the iterations; -{p}eps_max_it / -{p}eps_tol / -{p}eps_ncv change the limits)")
+
+
+class SpectrumError(RuntimeError):
+    """A singular-value solve did not converge or its answer failed the checks."""
+
+
+@dataclass
+class SpectrumResult:
+    """Smallest singular triplets ``A v_i = sigma_i u_i``, ascending.
+
+    ``right``/``left`` are ``(n, k)`` arrays, identical on every rank, in the
+    global row order of the matrix (``left`` is None if not requested).
+    ``residuals`` is ``(k, 2)``: ``|A v - sigma u|`` and ``|A^T u - sigma v|``
+    (without left vectors: ``|A^T A v - sigma^2 v| / sigma_max`` and 0).
+    ``k >= nsv_requested``; it exceeds it when the null space is larger
+    (the request grew until a non-null value was returned).
+    """
+
+    values: np.ndarray
+    right: np.ndarray
+    left: np.ndarray | None
+    residuals: np.ndarray
+    sigma_max: float
+    null_rtol: float
+    null_dim: int
+    null_dim_mumps: int | None
+    converged: bool
+    solver: str
+    wall_time: float
+    nsv_requested: int
+    n_iterations: int | None = None
+    method: str = "auto"
+    options: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+    grown: bool = False
+    details: dict = field(default_factory=dict)
+
+    @property
+    def null_dim_agrees(self) -> bool | None:
+        return None if self.null_dim_mumps is None else self.null_dim_mumps == self.null_dim
+
+    @property
+    def max_residual(self) -> float:
+        return float(self.residuals.max()) if self.residuals.size else 0.0
+
+    @property
+    def nonzero_values(self) -> np.ndarray:
+        return self.values[self.null_dim:]
+
+    def to_dict(self, vectors: bool = False) -> dict:
+        d = {"values": self.values.tolist(), "sigma_max": self.sigma_max, "null_rtol": self.null_rtol,
+             "null_dim": self.null_dim, "null_dim_mumps": self.null_dim_mumps,
+             "null_dim_agrees": self.null_dim_agrees, "converged": self.converged, "solver": self.solver,
+             "method": self.method, "wall_time": self.wall_time, "nsv_requested": self.nsv_requested,
+             "n_iterations": self.n_iterations, "max_residual": self.max_residual,
+             "relative_residual": self.max_residual / self.sigma_max if self.sigma_max > 0 else 0.0,
+             "residuals": self.residuals.tolist(), "options": self.options, "timings": self.timings,
+             "grown": self.grown, "details": self.details}
+        if vectors:
+            d["right"] = self.right.tolist()
+            d["left"] = None if self.left is None else self.left.tolist()
+        return d
+
+
+def null_count(values: np.ndarray, smax: float, rtol: float) -> int:
+    """How many values are null: below ``rtol * sigma_max`` (B4)."""
+    return int(np.count_nonzero(values < rtol * smax))
+
+
+# --------------------------------------------------------------------------- configuration
+
+#: immutable defaults per method, relative to the options prefix
+_EPS_SINVERT_CHOLESKY = {
+    "eps_type": "krylovschur",
+    "eps_tol": 1e-10,
+    "eps_max_it": 100,
+    "st_type": "sinvert",
+    "st_ksp_type": "preonly",
+    "st_pc_type": "cholesky",
+    "st_pc_factor_mat_solver_type": "mumps",
+}
+_SVD_NAIVE = {"svd_tol": 1e-10, "svd_max_it": 1000}
+METHODS: dict[str, Mapping[str, Any]] = {
+    "cross_sinvert": _EPS_SINVERT_CHOLESKY,
+    # options of the inner Lanczos on the pseudo-inverse live under <prefix>pinv_
+    "lu_pinv": {"pinv_svd_type": "trlanczos", "pinv_svd_tol": 1e-12, "pinv_svd_max_it": 500},
+    # MUMPS "Cholesky" of the indefinite H - tau I is LDL^T with 2x2 pivots (SYM=2); the delayed
+    # pivots need more workspace than MUMPS's estimate (INFOG(1) = -9 otherwise)
+    "cyclic_sinvert": {**_EPS_SINVERT_CHOLESKY, "st_mat_mumps_icntl_14": 200},
+    "svd_cross": {**_SVD_NAIVE, "svd_type": "cross"},
+    "svd_cyclic": {**_SVD_NAIVE, "svd_type": "cyclic"},
+    "svd_lanczos": {**_SVD_NAIVE, "svd_type": "lanczos"},
+    "svd_trlanczos": {**_SVD_NAIVE, "svd_type": "trlanczos"},
+    "svd_cross_sinvert0": {**_SVD_NAIVE, "svd_type": "cross", "svd_cross_explicitmatrix": True,
+                           "svd_cross_st_type": "sinvert", "svd_cross_eps_target": 0.0,
+                           "svd_cross_st_ksp_type": "preonly", "svd_cross_st_pc_type": "cholesky",
+                           "svd_cross_st_pc_factor_mat_solver_type": "mumps"},
+}
+
+
+@dataclass(frozen=True)
+class Knobs:
+    """The package-level settings of one solve (``-<prefix><name>`` in the options database).
+
+    Defaults: the null threshold (B4), the shift ``tau`` of the
+    shift-and-invert methods in units of sigma_max, the residual check (B1),
+    the MUMPS cross-check and its pivot threshold, a wall-clock limit for the
+    outer iterations (0: none) and the power iterations of sigma_max.
+    """
+
+    null_rtol: float = NULL_RTOL
+    target_rtol: float = 1e-6
+    residual_rtol: float = RESIDUAL_RTOL
+    mumps_check: bool = True
+    mumps_null_rtol: float = 1e-8
+    time_limit: float = 0.0
+    power_its: int = 40
+
+    @classmethod
+    def from_options(cls, opts: SolverOptions, **explicit) -> "Knobs":
+        """Each knob from ``explicit`` (when not None), else the database, else the default.
+
+        The database is read even when an explicit value wins, so that the
+        option counts as used (no unused-option warning for it).
+        """
+        values = {}
+        for f in fields(cls):
+            values[f.name] = knob(opts, f.name, f.default)
+            given = explicit.get(f.name)
+            if given is not None:
+                values[f.name] = type(f.default)(given)
+        return cls(**values)
+
+
+def knob(opts: SolverOptions, name: str, default):
+    """A knob from the options database (``-<prefix><name>``, marked used), or ``default``."""
+    raw = opts.user_value(name)
+    if raw is None:
+        return default
+    try:
+        if isinstance(default, bool):
+            low = raw.strip().lower()
+            if low in ("", "1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(raw)
+        if isinstance(default, int):
+            return int(raw)
+        if isinstance(default, float):
+            return float(raw)
+    except ValueError:
+        raise SpectrumError(f"option -{opts.prefix}{name} {raw!r}: not a valid {type(default).__name__}") from None
+    return raw
+
+
+class Timer:
+    """Wall-clock seconds per named phase, summed over repeated entries (``with timer("lu"): ...``)."""
+
+    def __init__(self):
+        self.t: dict[str, float] = {}
+
+    def __call__(self, name):
+        timer = self
+
+        class _Ctx:
+            def __enter__(self):
+                self.t0 = time.perf_counter()
+
+            def __exit__(self, *exc):
+                timer.t[name] = timer.t.get(name, 0.0) + time.perf_counter() - self.t0
+        return _Ctx()
+
+
+class SubspaceMethod:
+    """What the driver needs from a method: right (and left) singular subspaces of A.
+
+    ``right(nev)`` returns a replicated block whose span contains the ``nev``
+    smallest right singular vectors (the driver's Rayleigh-Ritz with A,
+    step 3, extracts them); ``left(nev)`` a block spanning the left vectors
+    of the ``nev`` null/tiny values (step 4), or None if the method cannot
+    give one. ``its`` counts the outer iterations, ``null_dim_mumps`` is the
+    null-pivot count of a factorisation of A when the method makes one, and
+    ``details()`` what else goes into :attr:`SpectrumResult.details`.
+    Construct, use, then ``destroy()`` (the PETSc objects it holds).
+    """
+
+    def __init__(self, A, opts: SolverOptions, knobs: Knobs, smax: float, timer: Timer):
+        self.A, self.opts, self.knobs, self.smax, self.timer = A, opts, knobs, smax, timer
+        self.its = 0
+        self.null_dim_mumps: int | None = None
+
+    def right(self, nev: int) -> np.ndarray:
+        raise NotImplementedError
+
+    def left(self, nev: int) -> np.ndarray | None:
+        return None
+
+    def details(self) -> dict:
+        return {} if self.null_dim_mumps is None else {"null_dim_mumps": self.null_dim_mumps}
+
+    def destroy(self) -> None:
+        pass
