@@ -48,6 +48,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .contacts import ContactNetwork, is_sliding
+from .petsc import apply as apply_block, gather, mumps_null_pivot_detection, orthonormal
 from .scene import BOTTOM, LEFT, RIGHT, TOP
 from .stiffness import DofMap, Stiffness
 
@@ -63,17 +64,6 @@ ANGLE_TOL = 1e-6
 
 class PinvError(RuntimeError):
     """The least-squares solve for v_th did not converge."""
-
-
-def _orthonormal(V: np.ndarray, rtol: float = 1e-8) -> np.ndarray:
-    """Orthonormal basis of the column span of V (columns with relative
-    singular value below rtol are dependent and dropped)."""
-    if V.size == 0 or V.shape[1] == 0:
-        return np.zeros((V.shape[0], 0))
-    u, s, _ = np.linalg.svd(V, full_matrices=False)
-    if s.size == 0 or s[0] == 0:
-        return np.zeros((V.shape[0], 0))
-    return u[:, s > rtol * s[0]]
 
 
 def _as_columns(vectors, n: int) -> np.ndarray:
@@ -188,7 +178,7 @@ def classify_null_modes(null_vectors, net: ContactNetwork, dofs: DofMap, angle_t
     ``null_vectors``: an (n, d) array, a (d, n) array or a list of vectors
     on the DOFs of ``dofs`` (e.g. ``SpectrumResult.right[:, :null_dim]``).
     """
-    Q = _orthonormal(_as_columns(null_vectors, dofs.size))
+    Q = orthonormal(_as_columns(null_vectors, dofs.size))
     trans, spins = _trivial_parts(net, dofs)
     # projection onto the trivial span: spins are unit vectors on their own
     # coordinates, orthogonal to the translations
@@ -285,8 +275,8 @@ def pinv_velocities(k, fdot: np.ndarray, null_vectors=None, left_null_vectors=No
     t0 = _time.perf_counter()
     fdot = np.asarray(fdot, float)
     n = fdot.shape[0]
-    Z = _orthonormal(_as_columns(null_vectors, n)) if null_vectors is not None else np.zeros((n, 0))
-    Y = _orthonormal(_as_columns(left_null_vectors, n)) if left_null_vectors is not None else None
+    Z = orthonormal(_as_columns(null_vectors, n)) if null_vectors is not None else np.zeros((n, 0))
+    Y = orthonormal(_as_columns(left_null_vectors, n)) if left_null_vectors is not None else None
     if method not in ("auto", "bordered", "lsqr"):
         raise ValueError(f"method={method!r}: choose auto, bordered or lsqr")
     if method == "auto":
@@ -313,8 +303,8 @@ def pinv_velocities(k, fdot: np.ndarray, null_vectors=None, left_null_vectors=No
     if csr is not None:
         apply, apply_t = (lambda x: csr @ x), (lambda x: csr.T @ x)
     else:
-        apply = lambda x: _petsc_apply(mat, x)  # noqa: E731
-        apply_t = lambda x: _petsc_apply(mat, x, transpose=True)  # noqa: E731
+        apply = lambda x: apply_block(mat, x[:, None])[:, 0]  # noqa: E731
+        apply_t = lambda x: apply_block(mat, x[:, None], transpose=True)[:, 0]  # noqa: E731
     target = fdot
     if method == "bordered":
         if csr is None:
@@ -396,10 +386,7 @@ def _bordered_solve(k: sp.csr_matrix, f: np.ndarray, Z: np.ndarray, Y: np.ndarra
             checked = pc.getType() == "lu" and pc.getFactorSolverType() == "mumps"
             if checked:
                 # MUMPS null-pivot detection, relative to the norm of the matrix
-                pc.setFactorSetUpSolverType()
-                F = pc.getFactorMatrix()
-                F.setMumpsIcntl(24, 1)
-                F.setMumpsCntl(3, BORDER_PIVOT_RTOL)
+                mumps_null_pivot_detection(pc, BORDER_PIVOT_RTOL)
             ksp.setUp()
             if checked and pc.getFactorMatrix().getMumpsInfog(28) > 0:
                 raise PinvError(singular.format(d))
@@ -408,7 +395,7 @@ def _bordered_solve(k: sp.csr_matrix, f: np.ndarray, Z: np.ndarray, Y: np.ndarra
         how = (f"bordered LU, border {d} (PETSc KSP {ksp.getType()}, PC {pc.getType()} "
                f"{pc.getFactorSolverType() if pc.getType() in ('lu', 'cholesky') else ''}; reason {reason}"
                + ("" if checked else "; no singularity check: not MUMPS LU") + ")")
-        xs = _gather(x)
+        xs = gather(x)
     except PETSc.Error as e:
         raise PinvError(f"the bordered LU for v_th failed: {e}") from e
     finally:
@@ -418,31 +405,6 @@ def _bordered_solve(k: sp.csr_matrix, f: np.ndarray, Z: np.ndarray, Y: np.ndarra
         A.destroy()
     opts.warn_unused()
     return xs[:n], 1, reason > 0 and bool(np.all(np.isfinite(xs))), how
-
-
-def _petsc_apply(A, x: np.ndarray, transpose: bool = False) -> np.ndarray:
-    xv, yv = A.createVecs()
-    r0, r1 = xv.getOwnershipRange()
-    xv.setArray(x[r0:r1])
-    if transpose:
-        A.multTranspose(xv, yv)
-    else:
-        A.mult(xv, yv)
-    out = _gather(yv)
-    xv.destroy()
-    yv.destroy()
-    return out
-
-
-def _gather(vec) -> np.ndarray:
-    from . import _petsc
-    PETSc = _petsc.PETSc
-    scatter, full = PETSc.Scatter.toAll(vec)
-    scatter.scatter(vec, full, addv=PETSc.InsertMode.INSERT_VALUES, mode=PETSc.ScatterMode.FORWARD)
-    out = full.getArray().copy()
-    scatter.destroy()
-    full.destroy()
-    return out
 
 
 _LSQR_DEFAULTS = {"ksp_type": "lsqr", "pc_type": "none", "ksp_atol": 0.0}
@@ -468,7 +430,7 @@ def _lsqr_petsc(A, f: np.ndarray, rtol: float, max_it: int, prefix: str):
         reason = ksp.getConvergedReason()
         its = ksp.getIterationNumber()
         method = f"PETSc KSP {ksp.getType()} (reason {reason})"
-        v = _gather(x)
+        v = gather(x)
     finally:
         ksp.destroy()
         x.destroy()
@@ -547,6 +509,6 @@ def stability_measures(stiff: Stiffness, state, eps: float, v_th: np.ndarray | N
             nb = np.linalg.norm(b)
             ov.append(abs(float(v @ b)) / (vn * nb) if vn > 0 and nb > 0 else float("nan"))
         out["null_overlaps"] = ov
-        Qb = _orthonormal(B) if B.shape[1] else B
+        Qb = orthonormal(B) if B.shape[1] else B
         out["null_fraction"] = float(np.linalg.norm(Qb.T @ v)) / vn if vn > 0 and Qb.shape[1] else 0.0
     return out
