@@ -77,6 +77,41 @@ def test_dense_report_has_the_required_fields(run16, capsys):
     assert rep["v_th"]["residual"] < 1e-10 and rep["wall_time"] > 0
 
 
+#: the keys of the JSON report, in order, as written before the report became a dataclass
+#: (granfail.analyze.AnalyzeReport): scripts that read the files rely on them
+REPORT_KEYS = ["n", "simulation_time", "counts", "sliding", "assembly_time", "hyperstaticity", "k", "k_tot",
+               "v_th", "load_rate", "measures", "wall_time", "run", "asked", "trigger_time", "snapshot_time",
+               "snapshot", "snapshot_label", "load_rate_nominal", "dense", "ranks"]
+HYPERSTATICITY_KEYS = ["M", "M_s", "E_c", "E_p", "S", "H", "H_numeric", "rank", "extra_mechanisms"]
+MEASURES_KEYS = ["vv", "vkv", "vkv_over_vv", "vkgeov", "vkgeov_over_vv", "vktotv_over_vv", "delta", "k_micro",
+                 "k_micro_nkn", "nf_dot_nv", "k_micro_approx", "sigma_dot_D", "eps_dot_D", "k_macro",
+                 "vthkvth_over_vthvth", "vthktotvth_over_vthvth", "null_overlaps", "null_fraction"]
+MATRIX_KEYS = ["sigma", "sigma_max", "null_rtol", "null_dim", "null_dim_mumps", "null_classes", "solver",
+               "converged", "max_residual", "relative_residual", "wall_time"]
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_json_report_keeps_its_keys(run16, capsys, tmp_path, dense):
+    export = tmp_path / "k.bin"
+    rep = _analyze_json(capsys, run16, "--at", "35", "--export", str(export), *(["--dense"] if dense else []))
+    assert list(rep) == REPORT_KEYS + ["exported"]
+    assert list(rep["hyperstaticity"]) == HYPERSTATICITY_KEYS
+    assert list(rep["measures"]) == MEASURES_KEYS
+    assert list(rep["k"]) == list(rep["k_tot"]) == MATRIX_KEYS
+    assert list(rep["v_th"]) == ["method", "iterations", "residual", "converged", "wall_time"]
+
+
+def test_k_and_k_tot_solves_have_their_own_options_prefix(run16, capsys):
+    rep = _analyze_json(capsys, run16, "--at", "35", "-granfail_svd_k_method", "cross_sinvert",
+                        "-granfail_svd_ktot_null_rtol", "1e-11")
+    assert rep["k"]["solver"].startswith("cross_sinvert: -granfail_svd_k_")
+    assert rep["k_tot"]["solver"].startswith("lu_pinv: -granfail_svd_ktot_")     # the default, auto
+    assert rep["k"]["null_rtol"] == 1e-10 and rep["k_tot"]["null_rtol"] == 1e-11
+    # an option under the former shared prefix reaches neither solve, and says so
+    err = _fail(capsys, run16, "--at", "35", "-granfail_svd_eps_max_it", "5")
+    assert "-granfail_svd_eps_max_it" in err and "not used" in err
+
+
 def test_text_output_names_every_quantity(run16, capsys):
     assert main(["analyze", run16, "--at", "35", "--dense"]) == 0
     out = capsys.readouterr().out
@@ -185,7 +220,7 @@ def test_unused_solver_option_is_an_error(run16, capsys, tmp_path):
 
 def test_solve_that_fails_is_an_error(run16, capsys, tmp_path):
     export = tmp_path / "k.bin"
-    err = _fail(capsys, run16, "--at", "35", "--export", str(export), "-granfail_svd_residual_rtol", "1e-30")
+    err = _fail(capsys, run16, "--at", "35", "--export", str(export), "-granfail_svd_k_residual_rtol", "1e-30")
     assert "SpectrumError" in err and not export.exists()
 
 
@@ -319,7 +354,7 @@ def test_analyze_gives_the_same_answer_on_two_ranks(shared_run64, capsys):
             _, rate = _loading_rate(rf, params, state.time - rf.t_start)
         serial, stf = analyze_snapshot(state, params, rate, comm=_petsc.PETSc.COMM_SELF)
         stf.destroy()
-        serial = json.loads(json.dumps(serial, default=float))
+        serial = json.loads(json.dumps(serial.to_dict(), default=float))
         # the null singular values are rounding noise (~1e-16 sigma_max) on any number of ranks
         for name in ("k", "k_tot"):
             nd = serial[name]["null_dim"]

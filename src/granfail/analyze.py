@@ -1,7 +1,7 @@
 """``granfail analyze``: the stiffness analysis of one snapshot of a run (Sec. III D-E, V).
 
     granfail analyze RUN --at TIME|trigger [--json PATH|-] [--dense] [--export FILE] [--nsv K]
-                     [-granfail_svd_... -granfail_pinv_...]
+                     [-granfail_svd_k_... -granfail_svd_ktot_... -granfail_pinv_...]
 
 For the snapshot at (the last one at or before) loading time TIME, or just
 before the recorded failure (``trigger``), it assembles k and k_tot on
@@ -23,10 +23,21 @@ import os
 import sys
 import time
 import warnings
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["register", "analyze_snapshot", "AnalyzeError", "DENSE_LIMIT", "run_analyze"]
+from .records import Record
+
+__all__ = ["register", "analyze_snapshot", "AnalyzeError", "AnalyzeReport", "ReportSource", "DENSE_LIMIT",
+           "run_analyze", "SVD_PREFIXES"]
+
+#: options prefix of the singular-triplet solve of each matrix: distinct, so that an option meant for
+#: one (e.g. -granfail_svd_ktot_eps_max_it) never changes the other, and an option that reaches
+#: neither is reported as unused
+SVD_PREFIXES = {"k": "granfail_svd_k_", "k_tot": "granfail_svd_ktot_"}
 
 #: largest number of DOFs --dense accepts (a dense SVD of 3000 x 3000 takes
 #: ~10 s and 70 MB per matrix; beyond it use the sparse path)
@@ -37,13 +48,67 @@ class AnalyzeError(RuntimeError):
     """A problem with the input or the solve, reported as one line."""
 
 
+@dataclass
+class ReportSource:
+    """Where an analysed snapshot comes from (set by the command, not by :func:`analyze_snapshot`)."""
+
+    run: str
+    asked: Any                 # the --at value as a number, or "trigger"
+    trigger_time: float | None
+    snapshot_time: float
+    snapshot: str
+    snapshot_label: str
+    load_rate_nominal: float
+    dense: bool
+    ranks: int
+
+
+@dataclass(kw_only=True)
+class AnalyzeReport(Record):
+    """The report of ``granfail analyze``; ``to_dict()`` is its JSON (key for key the former dict).
+
+    ``k`` and ``k_tot`` hold, per matrix, the smallest singular values, the
+    null dimension and its classes (Sec. V B), the solver and its checks;
+    ``v_th`` how Eq. 19 was solved. The fields of ``source`` and
+    ``exported`` follow the analysis fields in the dict when they are set.
+    """
+
+    _OPTIONAL: ClassVar[frozenset] = frozenset({"source", "exported"})
+
+    n: int
+    simulation_time: float
+    counts: dict
+    sliding: int
+    assembly_time: float
+    hyperstaticity: Any        # granfail.stiffness.Hyperstaticity (Eqs. 11-14)
+    k: dict
+    k_tot: dict
+    v_th: dict
+    load_rate: float
+    measures: Any              # granfail.modes.StabilityMeasures
+    wall_time: float
+    source: ReportSource | None = None
+    exported: str | None = None
+
+    def to_dict(self) -> dict:
+        d = super().to_dict()
+        d.pop("source", None)
+        d.pop("exported", None)
+        if self.source is not None:
+            d.update(dataclasses.asdict(self.source))
+        if self.exported is not None:
+            d["exported"] = self.exported
+        return d
+
+
 def register(subparsers) -> None:
     """Add the ``analyze`` sub-command to an argparse subparsers object."""
     p = subparsers.add_parser(
         "analyze", help="stiffness matrix, null modes and stability of one snapshot of a run",
         description=__doc__.split("\n\n")[2].replace("\n", " "),
-        epilog="Solver options go to the PETSc options database: -granfail_svd_* (singular triplets, see "
-               "granfail.spectrum), -granfail_pinv_* (the bordered LU for v_th); an option under -granfail_ "
+        epilog="Solver options go to the PETSc options database: -granfail_svd_k_* and -granfail_svd_ktot_* "
+               "(singular triplets of k and of k_tot, see granfail.spectrum), -granfail_pinv_* (the bordered LU "
+               "for v_th); an option under -granfail_ "
                "that no solver used is an error.")
     p.add_argument("run", metavar="RUN", help="run folder written by granfail run (or its run.h5)")
     p.add_argument("--at", required=True, metavar="TIME|trigger",
@@ -103,7 +168,7 @@ def _select(rf, at: str):
 
 def analyze_snapshot(state, params, eps_rate: float, comm=None, dense: bool = False, nsv: int = 10,
                      vectors: bool = False):
-    """The full analysis of one State; returns (report dict, Stiffness).
+    """The full analysis of one State; returns (:class:`AnalyzeReport`, Stiffness).
 
     ``eps_rate`` is the magnitude of d f_ext/dt on the vertical walls.
     Raises :class:`AnalyzeError` for input that cannot be analysed and lets
@@ -142,7 +207,7 @@ def analyze_snapshot(state, params, eps_rate: float, comm=None, dense: bool = Fa
             res = spectrum.dense_singular_triplets(mat.toarray(), nsv)
         else:
             mat = stf.k if name == "k" else stf.k_tot
-            res = spectrum.smallest_singular_triplets(mat, nsv=nsv, comm=comm, options_prefix="granfail_svd_")
+            res = spectrum.smallest_singular_triplets(mat, nsv=nsv, comm=comm, options_prefix=SVD_PREFIXES[name])
         modes = classify_null_modes(res.right[:, :res.null_dim], net, dofs)
         spectra[name] = (res, modes)
         entry = {"sigma": res.values.tolist(), "sigma_max": res.sigma_max, "null_rtol": res.null_rtol,
@@ -172,7 +237,7 @@ def analyze_snapshot(state, params, eps_rate: float, comm=None, dense: bool = Fa
     report["load_rate"] = eps_rate
     report["measures"] = stability_measures(stf, state, eps_rate, v_th=vth, nontrivial=modes_k.nontrivial)
     report["wall_time"] = time.perf_counter() - t0
-    return report, stf
+    return AnalyzeReport(**report), stf
 
 
 def _unused_project_options() -> list[str]:
@@ -190,6 +255,7 @@ def _fmt(x) -> str:
 
 
 def _text(rep: dict) -> str:
+    """The printed report, from :meth:`AnalyzeReport.to_dict`."""
     c = rep["counts"]
     h = rep["hyperstaticity"]
     m = rep["measures"]
@@ -271,16 +337,17 @@ def run_analyze(args) -> int:
             return 2
         raise
     if rank == 0:
+        out = rep.to_dict()
         if args.json:
             from .jsonio import emit_json
-            emit_json(args.json, rep)
+            emit_json(args.json, out)
         if args.json != "-":
-            print(_text(rep))
+            print(_text(out))
         sys.stdout.flush()
     return 0
 
 
-def _run(args) -> dict:
+def _run(args) -> AnalyzeReport:
     from .runfile import RunFile
     if args.nsv < 1:
         raise AnalyzeError(f"--nsv {args.nsv}: must be a positive integer")
@@ -307,14 +374,14 @@ def _run(args) -> dict:
         if unused:
             raise AnalyzeError("option(s) " + ", ".join("-" + n for n in unused) + " were not used by any "
                                "solver of this analysis (misspelt, or not applicable with these settings)")
-        rep.update({"run": os.fspath(args.run), "asked": asked if args.at != "trigger" else "trigger",
-                    "trigger_time": asked if args.at == "trigger" else None, "snapshot_time": t_snap,
-                    "snapshot": snap_name, "snapshot_label": snap_label,
-                    "load_rate_nominal": eps, "dense": bool(args.dense),
-                    "ranks": comm.tompi4py().Get_size()})
+        rep.source = ReportSource(
+            run=os.fspath(args.run), asked=asked if args.at != "trigger" else "trigger",
+            trigger_time=asked if args.at == "trigger" else None, snapshot_time=t_snap,
+            snapshot=snap_name, snapshot_label=snap_label, load_rate_nominal=eps, dense=bool(args.dense),
+            ranks=comm.tompi4py().Get_size())
         if args.export:
             _export(stf, args.export, comm)
-            rep["exported"] = os.fspath(args.export)
+            rep.exported = os.fspath(args.export)
     finally:
         stf.destroy()
     return rep

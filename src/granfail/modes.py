@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import time as _time
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -49,11 +50,13 @@ import scipy.sparse.linalg as spla
 
 from .contacts import ContactNetwork, is_sliding
 from .petsc import apply as apply_block, gather, mumps_null_pivot_detection, orthonormal
+from .records import Record
 from .scene import BOTTOM, LEFT, RIGHT, TOP
 from .stiffness import DofMap, Stiffness
 
 __all__ = ["ANGLE_TOL", "trivial_motions", "NullModes", "classify_null_modes", "velocity_vector",
-           "load_rate_vector", "PinvResult", "pinv_velocities", "stability_measures", "PinvError"]
+           "load_rate_vector", "PinvResult", "pinv_velocities", "stability_measures", "StabilityMeasures",
+           "PinvError"]
 
 #: sine of the principal angle below which a null direction is taken to lie in
 #: the trivial (or rotation-only) subspace. Null vectors from the spectrum
@@ -440,13 +443,47 @@ def _lsqr_petsc(A, f: np.ndarray, rtol: float, max_it: int, prefix: str):
 
 
 # ---------------------------------------------------------------- Eqs. 18, 20-24, 34-36
+@dataclass(kw_only=True)
+class StabilityMeasures(Record):
+    """The stability measures of one snapshot (see :func:`stability_measures` for each).
+
+    A field is None (and absent from ``to_dict()``, the former dict) when
+    its input is missing: the k_geo forms without k_geo, the forms of the
+    directions n_f, n_v when v or f_ext_dot is zero, the v_th forms without
+    v_th, the overlaps without nontrivial null modes.
+    """
+
+    _OPTIONAL: ClassVar[frozenset] = frozenset({
+        "vkgeov", "vkgeov_over_vv", "vktotv_over_vv", "k_micro_nkn", "nf_dot_nv", "k_micro_approx",
+        "vthkvth_over_vthvth", "vthktotvth_over_vthvth", "null_overlaps", "null_fraction"})
+
+    vv: float
+    vkv: float
+    vkv_over_vv: float
+    vkgeov: float | None = None
+    vkgeov_over_vv: float | None = None
+    vktotv_over_vv: float | None = None
+    delta: float                       # Eq. 18
+    k_micro: float                     # Eq. 35
+    k_micro_nkn: float | None = None   # Eq. 36, n_f . k n_v
+    nf_dot_nv: float | None = None
+    k_micro_approx: float | None = None  # Eq. 36, (v k v / v v) / (n_f . n_v)
+    sigma_dot_D: float                 # Eq. 32
+    eps_dot_D: float                   # Eq. 33
+    k_macro: float                     # Eq. 34
+    vthkvth_over_vthvth: float | None = None
+    vthktotvth_over_vthvth: float | None = None
+    null_overlaps: list | None = None
+    null_fraction: float | None = None
+
+
 def _quad(a: sp.spmatrix, x: np.ndarray, y: np.ndarray) -> float:
     return float(x @ (a @ y))
 
 
 def stability_measures(stiff: Stiffness, state, eps: float, v_th: np.ndarray | None = None,
-                       nontrivial: np.ndarray | None = None) -> dict:
-    """Stability measures of a snapshot.
+                       nontrivial: np.ndarray | None = None) -> StabilityMeasures:
+    """Stability measures of a snapshot, as a :class:`StabilityMeasures`.
 
     ``state`` gives the simulation velocities v (DOF order of
     :func:`velocity_vector`) and the box; ``eps`` is the loading rate, so
@@ -511,4 +548,4 @@ def stability_measures(stiff: Stiffness, state, eps: float, v_th: np.ndarray | N
         out["null_overlaps"] = ov
         Qb = orthonormal(B) if B.shape[1] else B
         out["null_fraction"] = float(np.linalg.norm(Qb.T @ v)) / vn if vn > 0 and Qb.shape[1] else 0.0
-    return out
+    return StabilityMeasures(**out)

@@ -60,6 +60,7 @@ Forces: k_geo uses the contact forces stored in the network (``fn``, ``ft``,
 """
 from __future__ import annotations
 
+import dataclasses
 import time as _time
 from dataclasses import dataclass, field
 
@@ -67,10 +68,11 @@ import numpy as np
 import scipy.sparse as sp
 
 from .params import ContactLaw
+from .records import Record
 from .contacts import SLIDING_NEG, SLIDING_POS, STICKING, ContactNetwork, find_rattlers, is_sliding
 
 __all__ = ["DofMap", "dof_map", "configuration_matrix", "contact_stiffness_matrix", "assemble_coo",
-           "Stiffness", "assemble", "hyperstaticity", "equilibrium_matrix", "row_ownership", "csr_to_petsc",
+           "Stiffness", "assemble", "hyperstaticity", "Hyperstaticity", "equilibrium_matrix", "row_ownership", "csr_to_petsc",
            "NoContactsError", "HYPERSTATIC_RTOL"]
 
 #: Relative threshold (sigma < rtol * sigma_max) for the rank of the
@@ -490,8 +492,30 @@ def equilibrium_matrix(net: ContactNetwork, dofs: DofMap, mu: float) -> np.ndarr
     return np.concatenate(parts, axis=1) if mg + mw else np.zeros((dofs.size, 0))
 
 
+@dataclass(frozen=True)
+class Hyperstaticity(Record):
+    """Degree of hyperstaticity of a contact network (Eqs. 12-14) and its numerical check (Eq. 11).
+
+    ``M`` kept contacts, ``M_s`` sliding ones, ``E_c = 2 M - M_s``,
+    ``E_p = 3 (N~ + N_walls)``, ``S = 2 + 2 N_walls``, ``H = E_c - E_p + S``;
+    ``H_numeric`` (the nullity of ``c B``), its ``rank`` and
+    ``extra_mechanisms = H_numeric - H`` are None when the dense part was
+    skipped. ``h["H"]`` and ``to_dict()`` give the former dict view.
+    """
+
+    M: int
+    M_s: int
+    E_c: int
+    E_p: int
+    S: int
+    H: int
+    H_numeric: int | None = None
+    rank: int | None = None
+    extra_mechanisms: int | None = None
+
+
 def hyperstaticity(net: ContactNetwork, dofs: DofMap | None = None, law=None,
-                   rtol: float = HYPERSTATIC_RTOL, max_dense: int = 6000) -> dict:
+                   rtol: float = HYPERSTATIC_RTOL, max_dense: int = 6000) -> Hyperstaticity:
     """Degree of hyperstaticity by counting (Eqs. 12-14) and numerically.
 
     Counts: ``M`` kept contacts (walls included), ``M_s`` sliding ones
@@ -507,7 +531,7 @@ def hyperstaticity(net: ContactNetwork, dofs: DofMap | None = None, law=None,
     differ by the mechanisms beyond the two translations (convention C5 of the README):
     ``extra_mechanisms = H_numeric - H``. ``law`` supplies mu (default: the
     paper's 0.25); above ``max_dense`` DOFs or forces the numerical part is
-    skipped and reported as None.
+    skipped and reported as None. Returns a :class:`Hyperstaticity`.
     """
     if dofs is None:
         dofs = dof_map(net)
@@ -520,10 +544,9 @@ def hyperstaticity(net: ContactNetwork, dofs: DofMap | None = None, law=None,
     e_p = 3 * (dofs.n_grains + n_walls)
     s_triv = 2 + 2 * n_walls
     h = e_c - e_p + s_triv
-    out = {"M": m_total, "M_s": m_s, "E_c": e_c, "E_p": e_p, "S": s_triv, "H": h,
-           "H_numeric": None, "rank": None, "extra_mechanisms": None}
+    counted = Hyperstaticity(M=m_total, M_s=m_s, E_c=e_c, E_p=e_p, S=s_triv, H=h)
     if max(dofs.size, e_c) > max_dense:
-        return out
+        return counted
     mu = (ContactLaw() if law is None else law).mu
     a = equilibrium_matrix(net, dofs, mu)
     if a.shape[1] == 0:
@@ -531,7 +554,4 @@ def hyperstaticity(net: ContactNetwork, dofs: DofMap | None = None, law=None,
     else:
         sv = np.linalg.svd(a, compute_uv=False)
         rank = int(np.count_nonzero(sv > rtol * sv[0])) if sv.size and sv[0] > 0 else 0
-    out["rank"] = rank
-    out["H_numeric"] = e_c - rank
-    out["extra_mechanisms"] = out["H_numeric"] - h
-    return out
+    return dataclasses.replace(counted, rank=rank, H_numeric=e_c - rank, extra_mechanisms=e_c - rank - h)

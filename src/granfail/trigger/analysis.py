@@ -408,7 +408,7 @@ class _Analysis:
         rep.circuits = network_circuits(net, rattlers=_rattlers(net)).to_dict()
         start = rf.snapshot(rf.snapshot_names()[0])
         net0 = contact_network(start)
-        rep.H_initial = float(hyperstaticity(net0, law=self.params.contact, max_dense=0)["H"])
+        rep.H_initial = float(hyperstaticity(net0, law=self.params.contact, max_dense=0).H)
         rep.circuits_initial = network_circuits(net0, rattlers=_rattlers(net0)).to_dict()
         rep.replay_steps = rp.steps_advanced
         return rep

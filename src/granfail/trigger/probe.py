@@ -129,6 +129,11 @@ def _force_imbalance(state: State, dofs) -> tuple[float, np.ndarray]:
     return float(np.sum(fr * fr / mr)), mr
 
 
+def _or_nan(x) -> float:
+    """A measure that was not computed (None) as NaN."""
+    return math.nan if x is None else float(x)
+
+
 def _dense_spectrum(k_csr, net, dofs, null_rtol):
     from ..spectrum import dense_singular_triplets
     res = dense_singular_triplets(k_csr.toarray(), nsv=1, null_rtol=null_rtol)
@@ -163,8 +168,8 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
     fdot = load_rate_vector(dofs, eps)
     dense = dofs.size <= dense_limit
     h = hyperstaticity(net, dofs, law, max_dense=dense_limit if dense else 0)
-    pr.H = float(h["H"])
-    pr.H_numeric = float(h["H_numeric"]) if h["H_numeric"] is not None else math.nan
+    pr.H = float(h.H)
+    pr.H_numeric = _or_nan(h.H_numeric)
     v = velocity_vector(state, dofs)
     pr.vv = float(v @ v)
     pr.imbalance, mass = _force_imbalance(state, dofs)
@@ -192,16 +197,16 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
         finally:
             stf.destroy()
     m = stability_measures(stf, state, eps, v_th=vth, nontrivial=None)
-    pr.vkv = float(m["vkv"])
-    pr.vkv_over_vv = float(m["vkv_over_vv"])
-    pr.vktotv_over_vv = float(m.get("vktotv_over_vv", math.nan))
-    pr.geometric = -float(m.get("vkgeov", math.nan))
-    pr.vthkvth_over_vthvth = float(m.get("vthkvth_over_vthvth", math.nan))
-    pr.vthktotvth_over_vthvth = float(m.get("vthktotvth_over_vthvth", math.nan))
-    pr.k_micro = float(m["k_micro"])
-    pr.k_macro = float(m["k_macro"])
-    pr.delta = float(m["delta"])
-    pr.nf_dot_nv = float(m.get("nf_dot_nv", math.nan))
+    pr.vkv = float(m.vkv)
+    pr.vkv_over_vv = float(m.vkv_over_vv)
+    pr.vktotv_over_vv = _or_nan(m.vktotv_over_vv)
+    pr.geometric = -_or_nan(m.vkgeov)
+    pr.vthkvth_over_vthvth = _or_nan(m.vthkvth_over_vthvth)
+    pr.vthktotvth_over_vthvth = _or_nan(m.vthktotvth_over_vthvth)
+    pr.k_micro = float(m.k_micro)
+    pr.k_macro = float(m.k_macro)
+    pr.delta = float(m.delta)
+    pr.nf_dot_nv = _or_nan(m.nf_dot_nv)
     pr.sigma_min = float(res.values[0]) if res.values.size else math.nan
     if spectrum:
         c = modes.counts
