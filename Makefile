@@ -45,9 +45,14 @@ endif
 test-slow: setup
 	$(PY) -m pytest -q -p no:cacheprovider -m slow
 
+# the benchmarks (scripts in scaling/, results in scaling/results/, packings cached in scaling/cache/), one BLAS
+# thread; then the default method under two ranks, checked against the one-rank values
 bench: setup
-	$(PY) -m granfail bench dem
-	$(PY) -m granfail bench svd
+	OPENBLAS_NUM_THREADS=1 $(PY) scaling/bench_dem.py
+	OPENBLAS_NUM_THREADS=1 $(PY) scaling/bench_svd.py
+	timeout 1800 env OPENBLAS_NUM_THREADS=1 $(MPIRUN) -n 2 $(PY) scaling/bench_svd.py --n-list 16384,65536 \
+	    --kinds prepared,near_failure,many_null --methods auto --json scaling/results/svd_2ranks.json \
+	    --chart none --compare scaling/results/svd.json
 
 clean:
 	rm -rf build src/granfail/*.so src/granfail/_dem.c.o src/granfail/_dem.c.tmp

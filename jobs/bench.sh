@@ -7,5 +7,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ./setup.sh
 mkdir -p scaling/results
+# one BLAS thread, so that "one core" means one core; the packings are made once into scaling/cache/
+export OPENBLAS_NUM_THREADS=1
 .venv/bin/python scaling/bench_dem.py --repeat 5
 .venv/bin/python scaling/bench_svd.py
+# the default method on two ranks, checked against the one-rank null dimensions and values
+export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
+timeout 1800 mpirun -n 2 .venv/bin/python scaling/bench_svd.py --n-list 16384,65536 \
+    --kinds prepared,near_failure,many_null --methods auto --json scaling/results/svd_2ranks.json --chart none \
+    --compare scaling/results/svd.json

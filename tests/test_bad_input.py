@@ -95,15 +95,3 @@ def test_cli_run_writes_summary(tmp_path, capsys):
     # a second run into the same folder is refused, the first is kept
     assert main(["run", "--n", "16", "--out", str(out), "--quiet"]) == 2
     assert json.loads((out / "summary.json").read_text()) == s
-
-
-@pytest.mark.slow
-def test_cli_bench_dem_runs_and_writes_json(tmp_path, capsys):
-    out = tmp_path / "dem.json"
-    assert main(["bench", "dem", "--n-list", "16,64", "--repeat", "1", "--block-seconds", "0.05", "--no-full-run",
-                 "--cache", "", "--json", str(out)]) == 0
-    d = json.loads(out.read_text())
-    assert [r["n"] for r in d["stepping"]] == [16, 64]
-    row = d["stepping"][0]
-    assert row["n"] == 16 and row["us_per_step"] > 0 and row["particle_steps_per_s"] > 0
-    assert "us/step" in capsys.readouterr().out

@@ -130,9 +130,7 @@ def test_single_dash_words(capsys, argv, msg):
 @pytest.mark.parametrize("argv", [
     ["run", "--sed", "3"],                       # a typo is not a PETSc option
     ["run", "--se", "3"],                        # no abbreviations
-    ["bench", "svd", "--n-lsit", "16"],          # refused before the sweep starts
-    ["bench", "dem", "--n-list", "16", "256"],   # one list syntax: commas
-    ["bench", "svd", "--n-list", "16 64"],
+    ["bench", "svd"],                            # the benchmarks are scripts in scaling/ (tests/test_bench.py)
     ["plot"],
 ])
 def test_argparse_errors_exit_2(capsys, argv):

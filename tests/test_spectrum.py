@@ -363,35 +363,3 @@ def test_mumps_disagreement_is_flagged_not_hidden(dem_matrices):
 
 def test_all_methods_listed():
     assert {"cross_sinvert", "lu_pinv", "cyclic_sinvert", "svd_cross", "svd_trlanczos"} <= set(METHODS)
-
-
-@pytest.mark.slow
-def test_bench_svd_small_run_and_bad_input(tmp_path, capsys):
-    import json
-
-    from granfail.bench_svd import main
-
-    out = tmp_path / "svd.json"
-    rc = main(["--n-list", "16", "--repeat", "1", "--methods", "dense,lu_pinv,cross_sinvert,svd_cross_sinvert0",
-               "--json", str(out), "--cache-dir", str(tmp_path / "cache")])
-    assert rc == 0
-    doc = json.loads(out.read_text())
-    (size,) = doc["sizes"]
-    methods = size["methods"]
-    assert methods["dense"]["reference"] == "self"
-    for name in ("lu_pinv", "cross_sinvert"):
-        assert methods[name]["status"] == "ok" and methods[name]["null_dim"] == methods["dense"]["null_dim"]
-    # the naive peer factors a singular matrix: whether MUMPS then stops or returns something depends on
-    # its version (5.5.1 of Debian 12 raises); what holds on every version is that the benchmark never
-    # reports it as ok with a wrong null dimension (the same property as the test above)
-    naive = methods["svd_cross_sinvert0"]
-    assert naive["status"] in ("ok", "FAIL")
-    if naive["status"] == "ok":
-        assert naive["null_dim"] == methods["dense"]["null_dim"]
-    assert size["lu_time"] > 0 and size["assembly_time"] > 0
-    assert "lu_pinv" in capsys.readouterr().out
-    with pytest.raises(SystemExit):
-        main(["--n-list", "sixteen", "--json", str(tmp_path / "bad.json")])
-    with pytest.raises(SystemExit):
-        main(["--methods", "nope", "--json", str(tmp_path / "bad.json")])
-    assert not (tmp_path / "bad.json").exists()

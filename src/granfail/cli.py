@@ -1,12 +1,12 @@
-"""The ``granfail`` command: ``run``, ``resume``, ``analyze``, ``ensemble``, ``table``, ``plot``, ``config``,
-``bench``.
+"""The ``granfail`` command: ``run``, ``resume``, ``analyze``, ``ensemble``, ``table``, ``plot``, ``config``
+(the benchmarks are scripts: ``scaling/bench_svd.py``, ``scaling/bench_dem.py``).
 
 One grammar for every subcommand:
 
 * long options only (``--seed 3``); a single-dash word (``-seed``) is refused,
   except PETSc options under the project prefix (``-granfail_svd_eps_monitor``),
   which only the commands that run PETSc solvers accept (``analyze``,
-  ``bench svd``) and which must be used by a solver (an unused one is an error);
+  ``trigger``; also ``scaling/bench_svd.py``) and which must be used by a solver (an unused one is an error);
 * lists are comma-separated in one word: ``--n-list 16,64,256``;
 * ``--json PATH`` writes the command's result as JSON to PATH, ``--json -``
   to stdout (then nothing else goes to stdout);
@@ -28,7 +28,7 @@ import time
 
 __all__ = ["main", "CLIError"]
 
-PETSC_COMMANDS = {"analyze", "trigger", ("bench", "svd")}
+PETSC_COMMANDS = {"analyze", "trigger"}
 
 
 class CLIError(Exception):
@@ -407,14 +407,6 @@ def cmd_config(args) -> int:
     return 0
 
 
-def cmd_bench(args) -> int:
-    if args.what == "dem":
-        from .bench_dem import main as bench_main
-    else:
-        from .bench_svd import main as bench_main
-    return bench_main(args.rest)
-
-
 # --------------------------------------------------------------------------- the parser
 
 def build_parser():
@@ -485,17 +477,11 @@ def build_parser():
     add_json(c, "the table of keys")
     c.set_defaults(func=cmd_config)
 
-    b = sub.add_parser("bench", help="benchmarks: dem (stepping speed) or svd (singular triplets)")
-    b.add_argument("what", choices=["dem", "svd"])
-    b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (granfail bench dem --help)")
-    b.set_defaults(func=cmd_bench)
     return p
 
 
 def _command_key(argv) -> object:
     words = [a for a in argv if not a.startswith("-")]
-    if words[:1] == ["bench"] and len(words) > 1:
-        return ("bench", words[1])
     return words[0] if words else None
 
 
@@ -505,12 +491,12 @@ def main(argv=None) -> int:
     from .recording import RunFileError
     prog = "granfail"
     key = _command_key(argv)
-    prog = f"granfail {key if isinstance(key, str) else ' '.join(key)}" if key else prog
+    prog = f"granfail {key}" if key else prog
     try:
         ours, petsc = split_petsc_args(argv)
         if petsc and key not in PETSC_COMMANDS:
-            raise CLIError(f"{petsc[0]}: PETSc options are accepted only by granfail analyze, trigger and "
-                           "bench svd")
+            raise CLIError(f"{petsc[0]}: PETSc options are accepted only by granfail analyze and trigger "
+                           "(and scaling/bench_svd.py)")
         if petsc:
             from . import _petsc
             try:
@@ -519,7 +505,7 @@ def main(argv=None) -> int:
                 raise CLIError(str(e)) from None
         args = build_parser().parse_args(ours)
         rc = int(args.func(args) or 0)
-        if petsc and key in (("bench", "svd"), "trigger"):
+        if petsc and key == "trigger":
             from .analyze import _unused_project_options
             unused = _unused_project_options()
             if unused:
