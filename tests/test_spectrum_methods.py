@@ -1,0 +1,153 @@
+"""Every method of granfail.spectrum on a nonsymmetric sparse matrix whose null
+space is known exactly and is larger than the request, and sigma_max_estimate
+against LAPACK.
+
+The matrix is ``A = M C`` in integers: M sparse, nonsymmetric and strictly
+diagonally dominant by rows (hence nonsingular), C the identity except that
+each of d chosen columns is replaced by an integer combination of two kept
+columns. So ``z_j = e_j - c_1 e_a - c_2 e_b`` satisfies ``A z_j = 0`` exactly
+(every product is an integer below 2^53, so exact in floating point too), the
+z_j are independent (each holds the only e_j of its column j), and rank(A) =
+rank(C) = n - d: the null dimension is d by construction. Tolerances are the
+bounds B1-B5 of the granfail.spectrum docstring (the helpers of
+test_spectrum.py).
+"""
+import warnings
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from granfail.contacts import contact_network
+from granfail.params import SceneParams
+from granfail.protocols import PreparationProtocol, prepare
+from granfail.spectrum import METHODS, SpectrumError, dense_singular_triplets, sigma_max_estimate, \
+    smallest_singular_triplets
+from granfail.stiffness import assemble_coo, dof_map
+from test_spectrum import EPS, Bounds, assert_values, sine, subspace_gap, to_mat
+
+N, D, NSV = 90, 12, 5          # the null dimension D exceeds the request NSV
+SLEPC_SVD = [m for m in METHODS if m.startswith("svd_")]
+
+
+def known_null_matrix(n=N, d=D, seed=7):
+    """(A as CSR, exact right null basis (n, d)) for ``A = M C`` of the module docstring."""
+    rng = np.random.default_rng(seed)
+    off = sp.random(n, n, density=5.0 / n, random_state=seed,
+                    data_rvs=lambda k: rng.integers(1, 4, size=k) * rng.choice([-1, 1], size=k)).tocoo()
+    offdiag = off.row != off.col
+    off = sp.csr_matrix((off.data[offdiag], (off.row[offdiag], off.col[offdiag])), shape=(n, n))
+    diag = np.asarray(abs(off).sum(axis=1)).ravel() + 1.0 + rng.integers(0, 3, size=n)
+    M = (off + sp.diags(diag)).tocsr()
+    dep = np.sort(rng.choice(n, size=d, replace=False))
+    keep = np.setdiff1d(np.arange(n), dep)
+    C = sp.identity(n, format="lil")
+    Z = np.zeros((n, d))
+    for col, j in enumerate(dep):
+        a, b = rng.choice(keep, size=2, replace=False)
+        c1, c2 = rng.choice([-2, -1, 1, 3], size=2)
+        C[j, j] = 0.0
+        C[a, j], C[b, j] = c1, c2
+        Z[[j, a, b], col] = 1.0, -c1, -c2
+    A = (M @ C.tocsr()).tocsr()
+    assert np.all(A.data == np.round(A.data)) and abs(A).max() < 2 ** 40    # integers: exact products
+    return A, Z
+
+
+@pytest.fixture(scope="module")
+def known():
+    a, Z = known_null_matrix()
+    dense = a.toarray()
+    assert np.array_equal(dense @ Z, np.zeros_like(Z))                        # exact null vectors
+    assert abs(dense - dense.T).max() > 0                                     # nonsymmetric
+    sv = np.linalg.svd(dense, compute_uv=False)
+    ref = dense_singular_triplets(dense, NSV)
+    # the exact count shows in LAPACK's values: d of them at rounding level, the next far above the
+    # threshold, so the test of the null dimension below is a test of the method, not of the threshold
+    assert ref.null_dim == D and np.sort(sv)[D] > 1e3 * ref.null_rtol * sv[0]
+    return a, Z, sv, ref
+
+
+def check_result(a, Z, sv, ref, res):
+    """B1-B5 for a result on the known matrix; its null group against the exact basis Z."""
+    b, bref = Bounds(a, res, sv), Bounds(a, ref, sv)
+    exact = np.sort(sv)
+    cut = res.null_rtol * res.sigma_max
+    b.check_residuals()                                                       # B1
+    # the request grows until the largest returned value is not null: never capped by nsv
+    assert len(res.values) >= NSV and res.values[-1] >= cut
+    # B2: every value within its bound of an exact one
+    for i in range(len(res.values)):
+        assert np.abs(exact - res.values[i]).min() <= b.value(i), i
+    g = res.null_dim
+    # B4: a value counted as null is within its residual of an exact value, and the exact nonzero
+    # ones are all above 1e3 times the threshold: it is one of the D exact zeros. When every residual
+    # is below the threshold, B2 also keeps each of the D smallest (zero) values below it: the count is exact
+    assert g <= D
+    if b.rho.max() < cut:
+        assert g == D
+    # B3 for the computed null group against the exact null space (Wedin: the gap is from the largest
+    # value of the group to the first exact nonzero value); the left one against LAPACK's
+    delta = exact[D] - res.values[:g].max() - b.fl
+    wedin = np.sqrt(np.sum(b.r1[:g] ** 2 + b.r2[:g] ** 2)) / delta + b.angle_fl
+    assert subspace_gap(Z, res.right[:, :g]) <= wedin
+    assert subspace_gap(ref.left[:, :D], res.left[:, :g]) <= wedin + bref.group(D)
+    if g == D:
+        # the nonzero triplets are the smallest ones: LAPACK's, value by value (B2) and vector by vector (B3)
+        k = min(len(res.values), len(ref.values))
+        assert_values(b, bref, range(D, k))
+        for i in range(D, k):
+            assert sine(res.right[:, i], ref.right[:, i]) <= b.vector(i) + bref.vector(i)
+            assert sine(res.left[:, i], ref.left[:, i]) <= b.vector(i) + bref.vector(i)
+    # B5: right vectors orthonormal; left ones within each group, up to r2_g / sigma_i across
+    m = len(res.values)
+    assert np.abs(res.right.T @ res.right - np.eye(m)).max() <= b.angle_fl
+    G = np.abs(res.left.T @ res.left - np.eye(m))
+    assert G[:g, :g].max() <= b.angle_fl and G[g:, g:].max() <= b.angle_fl
+    assert G[:g, g:].max() <= (b.r2[:g, None] / res.values[None, g:]).max() + b.angle_fl
+
+
+@pytest.mark.parametrize("method", ["auto", "lu_pinv", "cross_sinvert", "cyclic_sinvert"])
+def test_method_on_a_nonsymmetric_matrix_with_a_known_null_space(known, method):
+    a, Z, sv, ref = known
+    res = smallest_singular_triplets(to_mat(a), NSV, method=method)
+    assert res.method == ("lu_pinv" if method == "auto" else method) or "fallback" in res.details
+    check_result(a, Z, sv, ref, res)
+
+
+#: a finding of these tests, not fixed here: thick-restart Lanczos with SVD_SMALLEST returns 2 of the 12
+#: null triplets and then nonzero ones, all with residuals ~1e-13 sigma_max, so the checks pass and the
+#: null dimension (2) is silently wrong
+SILENTLY_WRONG = {"svd_trlanczos"}
+
+
+@pytest.mark.parametrize("method", [pytest.param(m, marks=pytest.mark.xfail(
+    m in SILENTLY_WRONG, reason="misses members of a repeated zero and passes the checks", strict=True))
+    for m in SLEPC_SVD])
+def test_slepc_svd_methods_fail_loudly_or_meet_the_bounds(known, method):
+    # the naive configurations are not expected to succeed; what the package promises is that their
+    # failures show as exceptions: a returned answer meets the bounds like any other
+    a, Z, sv, ref = known
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        try:
+            res = smallest_singular_triplets(to_mat(a), NSV, method=method)
+        except SpectrumError:
+            return
+    check_result(a, Z, sv, ref, res)
+
+
+@pytest.mark.parametrize("n, seed", [(16, 0), (64, 3)])
+def test_sigma_max_estimate_against_lapack(n, seed):
+    # its docstring: a lower bound, typically within 1 % (here: the stiffness matrices it is used on,
+    # and the known matrix above)
+    params = SceneParams(n=n, seed=seed)
+    state, _ = prepare(params, PreparationProtocol(compress_time=6.0, settle_time=6.0))
+    net = contact_network(state)
+    k, kg = assemble_coo(net, params.contact, dof_map(net))
+    mats = [k.tocsr(), (k + kg).tocsr(), known_null_matrix()[0]]
+    for a in mats:
+        s = np.linalg.svd(a.toarray(), compute_uv=False)[0]
+        est = sigma_max_estimate(to_mat(a))
+        assert est <= s * (1 + a.shape[0] * EPS)                              # lower bound, up to rounding
+        assert est >= 0.99 * s                                                # within 1 %
