@@ -159,7 +159,11 @@ KSP and PC of every solve take ``-granfail_svd_eps_*``, ``-granfail_svd_st_*``
 Package-level knobs: ``-granfail_svd_method``, ``-granfail_svd_null_rtol``,
 ``-granfail_svd_target_rtol``, ``-granfail_svd_residual_rtol``,
 ``-granfail_svd_mumps_check`` (true/false), ``-granfail_svd_mumps_null_rtol``,
-``-granfail_svd_time_limit`` (seconds, stops slow iterations).
+``-granfail_svd_time_limit`` (seconds, stops slow iterations). Callers with
+more than one solve give each its own prefix: ``granfail analyze`` solves k
+under ``granfail_svd_k_`` and k_tot under ``granfail_svd_ktot_``, the probes
+of the trigger analysis use ``granfail_trigger_svd_`` (the names above with
+that prefix instead of ``granfail_svd_``).
 
 Methods (``method`` argument or ``-granfail_svd_method``):
 
