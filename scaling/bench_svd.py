@@ -207,9 +207,11 @@ def run_method(name, A, a_csr, nsv, time_limit):
 
 
 def _failure_kind(error):
-    if "residual" in error:
+    """What a raised error says, without the hint the spectrum package appends ("run with ...")."""
+    what = error.split("(run with")[0]
+    if "residual" in what:
         return "residual check failed"
-    if "converged" in error or "No convergence" in error or "time limit" in error:
+    if any(s in what for s in ("converged", "No convergence", "time limit", "stopped with reason")):
         return "no convergence"
     return "raised"
 
@@ -575,7 +577,7 @@ def draw(cases, path: Path):
             title="speed vs accuracy, all N and kinds (failures at 1 when no value to compare;\n"
                   "exact agreement at 1e-16; the reference itself left out)")
     ax2.set(xscale="log", yscale="log", xlabel="N (grains)", ylabel="wall time / s",
-            title="time vs N of passing runs (solid symmetric, dashed near failure, dotted many null)")
+            title="time vs N, passing runs\n(solid: prepared, dashed: near failure, dotted: many null)")
     ax1.legend(handles=handles, fontsize=6.5, ncol=2)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
