@@ -217,5 +217,5 @@ from .result import (DEFAULT_METHOD, METHODS, NULL_RTOL, RESIDUAL_RTOL, SMALL_RT
 
 __all__ = ["SpectrumError", "SpectrumResult", "smallest_singular_triplets", "dense_singular_triplets",
            "METHODS", "DEFAULT_METHOD", "NULL_RTOL", "RESIDUAL_RTOL", "SMALL_RTOL", "sigma_max_estimate",
-           # the MUMPS null-pivot cross-check, also used by granfail.bench_svd
+           # the MUMPS null-pivot cross-check (the benchmark script uses it too)
            "mumps_null_pivots"]
