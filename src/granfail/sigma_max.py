@@ -12,9 +12,10 @@ first); the tests compare with LAPACK. The start vector is deterministic
 (depends only on the global index), so every rank count gives the same
 value to rounding.
 
-Proposed for :mod:`granfail.spectrum` to replace the 40-step power
-iteration of ``sigma_max_estimate`` (a lower bound up to ~0.5 % low), which
-sets the null threshold ``null_rtol * sigma_max``.
+:mod:`granfail.spectrum` uses it for the null threshold ``null_rtol *
+sigma_max``, in place of the 40-step power iteration of
+``sigma_max_estimate`` (a lower bound up to ~0.5 % low), which remains the
+fallback.
 """
 from __future__ import annotations
 

@@ -23,8 +23,10 @@ the same as symmetric.
 
 ``cross_sinvert`` (independent of MUMPS's pivot count)
 ------------------------------------------------------
-1. ``sigma_max`` from a short power iteration on ``A^T A`` (deterministic
-   start vector, so the same on any number of ranks). It only sets scales.
+1. ``sigma_max`` to 1e-10 relative (:func:`granfail.sigma_max.sigma_max`:
+   Lanczos with a checked residual bound and a deterministic start vector,
+   so the same on any number of ranks; the 40-step power iteration only
+   if it does not converge). It only sets scales.
 2. ``B = A^T A`` formed explicitly (``MatTransposeMatMult``). Its smallest
    eigenvalues ``sigma^2`` are sought by Krylov-Schur (Hermitian problem)
    with shift-and-invert at the small *negative* target
@@ -92,8 +94,9 @@ Let ``r1_i = |A v_i - sigma_i u_i|``, ``r2_i = |A^T u_i - sigma_i v_i|``
 sigma_j denote the exact singular values.
 
 (B1) residual: ``rho_i <= residual_rtol * sigma_max`` (the check above;
-     ``sigma_max`` is the power-iteration estimate, a lower bound of the
-     true one, so the bound is conservative).
+     ``sigma_max`` is accurate to 1e-10 relative, or, if its Lanczos did
+     not converge, the power-iteration lower bound, which makes the bound
+     conservative).
 (B2) values: ``y = (u; v) / sqrt(2)`` has residual ``<= rho_i`` for the
      symmetric ``H = [[0, A], [A^T, 0]]`` (eigenvalues ``+-sigma_j``), so a
      singular value lies within ``rho_i`` of sigma_i. Outside the null/tiny

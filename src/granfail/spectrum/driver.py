@@ -61,6 +61,24 @@ def sigma_max_estimate(A, its: int = 40) -> float:
     return float(est)
 
 
+#: relative accuracy of sigma_max, which sets the null threshold null_rtol * sigma_max
+SIGMA_MAX_RTOL = 1e-10
+
+
+def _sigma_max(A, power_its: int) -> float:
+    """sigma_max to SIGMA_MAX_RTOL relative (:func:`granfail.sigma_max.sigma_max`,
+    Lanczos with a checked bound; about 0.1-0.3 of one LU at N >= 4096). If
+    it does not converge, the power-iteration lower bound of
+    :func:`sigma_max_estimate` (within about 1 %) is used instead: the null
+    threshold then moves by that much, which the null gap of DEM matrices
+    (orders of magnitude) absorbs."""
+    from ..sigma_max import sigma_max
+    try:
+        return sigma_max(A, rtol=SIGMA_MAX_RTOL).value
+    except RuntimeError:
+        return sigma_max_estimate(A, power_its)
+
+
 def mumps_null_pivots(A, rtol: float, prefix: str, timer=None) -> int:
     """Number of null pivots (INFOG(28)) of a MUMPS LU of A with ICNTL(24) = 1, CNTL(3) = ``rtol``.
 
@@ -230,7 +248,7 @@ def _smallest(A, nsv, comm, options_prefix, method, want_left, parameters, null_
     timer = Timer()
 
     with timer("sigma_max"):
-        smax = sigma_max_estimate(A, knobs.power_its)
+        smax = _sigma_max(A, knobs.power_its)
     if smax == 0.0:
         raise SpectrumError("the matrix is zero: no singular values to resolve")
 
