@@ -151,3 +151,26 @@ def test_sigma_max_estimate_against_lapack(n, seed):
         est = sigma_max_estimate(to_mat(a))
         assert est <= s * (1 + a.shape[0] * EPS)                              # lower bound, up to rounding
         assert est >= 0.99 * s                                                # within 1 %
+
+
+def test_mat_solve_transpose_is_the_transposed_block_solve():
+    """The block solve with G^T (MUMPS ICNTL(9) for one call) equals A^T X = B
+    to the accuracy of the LU (backward stable: residual ~ eps |A| |X|), and
+    leaves the factor solving with A afterwards."""
+
+    from granfail.petsc import mat_solve, mumps_lu
+    from granfail.stiffness import csr_to_petsc
+    n = 120
+    a = (sp.random(n, n, density=0.05, random_state=3) + 4 * sp.eye(n)).tocsr()
+    A = csr_to_petsc(a)
+    ksp, F = mumps_lu(A, "granfail_test_mst_", 1e-12, None)
+    ksp.setUp()
+    X = np.random.default_rng(5).standard_normal((n, 7))
+    comm = A.getComm().tompi4py()
+    tol = 100 * np.finfo(float).eps * abs(a).sum(axis=1).max() * n
+    Yt = mat_solve(F, X, 0, n, comm, A.getComm(), transpose=True)
+    assert np.abs(a.T @ Yt - X).max() <= tol * np.abs(Yt).max()
+    Y = mat_solve(F, X, 0, n, comm, A.getComm())
+    assert np.abs(a @ Y - X).max() <= tol * np.abs(Y).max()
+    ksp.destroy()
+    A.destroy()

@@ -173,9 +173,24 @@ def mumps_lu(A, prefix: str, null_rtol: float, opts=None):
     return ksp, F
 
 
-def mat_solve(F, X: np.ndarray, r0: int, r1: int, comm, pcomm) -> np.ndarray:
-    """F^{-1} X for a factored Mat F and a replicated block X, result replicated (one BLAS-3 solve)."""
+def mat_solve(F, X: np.ndarray, r0: int, r1: int, comm, pcomm, transpose: bool = False) -> np.ndarray:
+    """F^{-1} X (or F^{-T} X) for a factored Mat F and a replicated block X,
+    result replicated (one BLAS-3 solve).
+
+    petsc4py 3.18 has no MatMatSolveTranspose; for a MUMPS factor the
+    transposed block solve is MUMPS's own: ICNTL(9) != 1 makes its solve
+    phase use A^T (what PETSc's MatSolveTranspose_MUMPS does for one
+    vector), set for this call only. ``transpose`` with another solver
+    raises ValueError."""
     PETSc = _PETSc()
+    if transpose:
+        if F.getType() != "mumps":
+            raise ValueError("mat_solve(transpose=True) needs a MUMPS factor")
+        F.setMumpsIcntl(9, 0)
+        try:
+            return mat_solve(F, X, r0, r1, comm, pcomm)
+        finally:
+            F.setMumpsIcntl(9, 1)
     n, p = X.shape
     B = PETSc.Mat().createDense(size=((r1 - r0, n), (None, p)), array=np.ascontiguousarray(X[r0:r1]), comm=pcomm)
     Y = PETSc.Mat().createDense(size=((r1 - r0, n), (None, p)), comm=pcomm)

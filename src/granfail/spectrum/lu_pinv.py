@@ -61,12 +61,14 @@ class LuPinv(SubspaceMethod):
 
     def _solve_block(self, X, transpose=False):
         """G X (or G^T X) for a replicated block."""
-        if not transpose and X.shape[1] > 1:
-            # one multi-right-hand-side MUMPS solve (BLAS-3) instead of a loop
+        if X.shape[1] > 1:
+            # one multi-right-hand-side MUMPS solve (BLAS-3) instead of a loop of
+            # single solves, each a full pass over the factors (also for G^T: the
+            # left null space near failure has hundreds of columns)
             try:
-                with self.timer("matsolve"):
-                    return mat_solve(self.F, X, self.r0, self.r1, self.comm, self.A.getComm())
-            except _PETSc().Error:
+                with self.timer("matsolve_t" if transpose else "matsolve"):
+                    return mat_solve(self.F, X, self.r0, self.r1, self.comm, self.A.getComm(), transpose=transpose)
+            except (_PETSc().Error, ValueError):
                 pass
         x, y, r0, r1 = self.x, self.y, self.r0, self.r1
         out = np.empty_like(X)
