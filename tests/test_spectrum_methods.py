@@ -115,18 +115,11 @@ def test_method_on_a_nonsymmetric_matrix_with_a_known_null_space(known, method):
     check_result(a, Z, sv, ref, res)
 
 
-#: a finding of these tests, not fixed here: thick-restart Lanczos with SVD_SMALLEST returns 2 of the 12
-#: null triplets and then nonzero ones, all with residuals ~1e-13 sigma_max, so the checks pass and the
-#: null dimension (2) is silently wrong
-SILENTLY_WRONG = {"svd_trlanczos"}
-
-
-@pytest.mark.parametrize("method", [pytest.param(m, marks=pytest.mark.xfail(
-    m in SILENTLY_WRONG, reason="misses members of a repeated zero and passes the checks", strict=True))
-    for m in SLEPC_SVD])
+@pytest.mark.parametrize("method", SLEPC_SVD)
 def test_slepc_svd_methods_fail_loudly_or_meet_the_bounds(known, method):
     # the naive configurations are not expected to succeed; what the package promises is that their
-    # failures show as exceptions: a returned answer meets the bounds like any other
+    # failures show as exceptions: a returned answer meets the bounds like any other (svd_trlanczos,
+    # which stops after 2 of the 12 null triplets, is caught by the MUMPS null-pivot comparison)
     a, Z, sv, ref = known
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)

@@ -186,11 +186,14 @@ Methods (``method`` argument or ``-granfail_svd_method``):
     shift-and-invert at target 0 (naive: factors a singular matrix).
 All methods share the post-processing (Rayleigh-Ritz with A, left vectors,
 checks), so a returned triplet always meets B1-B5 and most failures show as
-exceptions. What the checks cannot see is a method that misses members of a
-repeated zero and returns accurate triplets that are not the smallest: on the
-nonsymmetric matrix with a 12-dimensional null space of
-tests/test_spectrum_methods.py, ``svd_trlanczos`` returns 2 null values
-(null_dim 2, residuals 1e-13 sigma_max), and ``cyclic_sinvert``, with
+exceptions. What the residual checks cannot see is a method that misses
+members of a repeated zero and returns accurate triplets that are not the
+smallest: on the nonsymmetric matrix with a 12-dimensional null space of
+tests/test_spectrum_methods.py, ``svd_trlanczos`` finds 2 null values
+(residuals 1e-13 sigma_max). For the naive ``svd_*`` methods the driver
+therefore compares with MUMPS's null-pivot count (``mumps_check``, on by
+default) and raises when the method found fewer null values; the robust
+methods do not depend on that count. ``cyclic_sinvert``, with
 residuals up to 5e-10 sigma_max there, above the null threshold, counts 8
 (allowed by B4; ``lu_pinv`` and ``cross_sinvert`` count 12). Options of lu_pinv's Lanczos: ``-granfail_svd_pinv_svd_*``, of its
 factorisation ``-granfail_svd_pinv_mat_mumps_*``.

@@ -268,6 +268,13 @@ def _smallest(A, nsv, comm, options_prefix, method, want_left, parameters, null_
     if knobs.mumps_check and null_mumps is None:
         with timer("mumps_check"):
             null_mumps = mumps_null_pivots(A, knobs.mumps_null_rtol, options_prefix, timer)
+    if isinstance(solver, SlepcSVD) and null_mumps is not None and null_mumps > null_dim:
+        # a single-vector Krylov solver can stop after some members of a repeated zero and
+        # return accurate triplets that are not the smallest; its checks cannot see that,
+        # the independent pivot count can (the robust methods do not rely on MUMPS's count)
+        raise SpectrumError(f"{method}: {null_dim} null singular values found where MUMPS's factorisation "
+                            f"has {null_mumps} null pivots: the solver missed members of the null space "
+                            "(use lu_pinv or cross_sinvert)")
     opts.warn_unused(ignore=())
     effective = opts.effective()
     solver_text = (f"{method}: " + " ".join(f"-{opts.prefix}{k} {v}".rstrip() for k, v in sorted(effective.items()))
