@@ -55,7 +55,7 @@ from .scene import BOTTOM, LEFT, RIGHT, TOP
 from .stiffness import DofMap, Stiffness
 
 __all__ = ["ANGLE_TOL", "trivial_motions", "NullModes", "classify_null_modes", "velocity_vector",
-           "load_rate_vector", "PinvResult", "pinv_velocities", "stability_measures", "StabilityMeasures",
+           "full_velocity", "load_rate_vector", "PinvResult", "pinv_velocities", "stability_measures", "StabilityMeasures",
            "PinvError"]
 
 #: sine of the principal angle below which a null direction is taken to lie in
@@ -204,16 +204,22 @@ def _fix_signs(B: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- vectors from a state
-def velocity_vector(state, dofs: DofMap) -> np.ndarray:
-    """Simulation velocities on the DOFs of k: (v_x, v_y, r omega) per kept grain,
-    then the velocities of the kept walls."""
+def full_velocity(state) -> np.ndarray:
+    """Simulation velocities in the full 3 N + 4 layout: (v_x, v_y, r omega)
+    per grain, then the four wall velocities."""
     n = state.n
     full = np.empty(3 * n + 4)
     g = full[:3 * n].reshape(n, 3)
     g[:, :2] = state.vel
     g[:, 2] = state.radius * state.omega
     full[3 * n:] = state.wall_vel
-    return dofs.restrict(full)
+    return full
+
+
+def velocity_vector(state, dofs: DofMap) -> np.ndarray:
+    """Simulation velocities on the DOFs of k: (v_x, v_y, r omega) per kept grain,
+    then the velocities of the kept walls."""
+    return dofs.restrict(full_velocity(state))
 
 
 def load_rate_vector(dofs: DofMap, eps: float) -> np.ndarray:

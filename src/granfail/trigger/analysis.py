@@ -36,6 +36,7 @@ import numpy as np
 from ..circuits import network_circuits
 from ..config import loading_protocol_from_dict
 from ..contacts import OPEN, STATUS_NAMES, STICKING, contact_network, find_rattlers, is_sliding
+from ..params import ParameterError, check_int, check_real
 from ..protocols import loading_force
 from ..runfile import RunFile
 from ..stiffness import hyperstaticity
@@ -93,19 +94,13 @@ class TriggerOptions:
     def __post_init__(self):
         for k in ("fine_interval", "fine_before", "fine_after", "follow_interval", "table_offset",
                   "series_interval", "total_duration", "max_delay"):
-            v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{k}={v!r}: must be a finite number > 0")
-        if not (isinstance(self.best_from, (int, float)) and 0 <= self.best_from < 1):
-            raise ValueError(f"best_from={self.best_from!r}: must be in [0, 1)")
-        for k in ("series_before", "series_after", "staircase_window"):
-            v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{k}={v!r}: must be a finite number >= 0")
+            check_real(k, getattr(self, k), positive=True)
+        for k in ("series_before", "series_after", "staircase_window", "best_from"):
+            check_real(k, getattr(self, k), positive=True, allow_zero=True)
+        if not self.best_from < 1:
+            raise ParameterError(f"best_from={self.best_from!r}: must be in [0, 1)")
         for k, lo in (("best_window", 3), ("budget_points", 1), ("dense_limit", 0)):
-            v = getattr(self, k)
-            if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
-                raise ValueError(f"{k}={v!r}: must be an integer >= {lo}")
+            check_int(k, getattr(self, k), minimum=lo)
 
 
 def change_kind(old: int, new: int) -> str:
@@ -121,6 +116,9 @@ def change_kind(old: int, new: int) -> str:
     if new == STICKING:
         return "sticking"
     return "reversal"
+
+
+_STATUS_CODES = {name: code for code, name in STATUS_NAMES.items()}
 
 
 def net_changes(changes: list) -> list:
@@ -139,9 +137,8 @@ def net_changes(changes: list) -> list:
     for a, b in first.values():
         if a.old == b.new and a is not b:
             continue
-        codes = {v: k for k, v in STATUS_NAMES.items()}
         out.append(StatusChange(i=a.i, j=a.j, old=a.old, new=b.new, t=b.t, step=b.step,
-                                kind=change_kind(codes[a.old], codes[b.new])))
+                                kind=change_kind(_STATUS_CODES[a.old], _STATUS_CODES[b.new])))
     return out
 
 
@@ -379,7 +376,8 @@ class _Analysis:
             self.replay = rp = Replay(rf.snapshot(snap[0]), self.params, self.proto, self.t_start,
                                       anchor_interval=0.25)
         self.progress("probing the trigger")
-        rep.before = self.probe(rp.state_at(first_step - 1), spectrum=True)
+        before_state = rp.state_at(first_step - 1)
+        rep.before = self.probe(before_state, spectrum=True)
         after_state = rp.state_at(last_step)
         rep.after = self.probe(after_state, spectrum=True)
         s_m, s_p = rp.states_at([rp.step_of(tt - o.table_offset), rp.step_of(tt + o.table_offset)])
@@ -403,7 +401,7 @@ class _Analysis:
         grid = np.arange(tt - o.series_before, tt + o.series_after + 1e-9, o.series_interval)
         grid = grid[grid >= rp.loading_time(rp.start_step)]
         rep.series = _probe_series([self.probe(s) for s in rp.states_at([rp.step_of(x) for x in grid])], tt)
-        rep.state_before = before_state = rp.state_at(first_step - 1)
+        rep.state_before = before_state
         net = contact_network(before_state)
         rep.circuits = network_circuits(net, rattlers=_rattlers(net)).to_dict()
         start = rf.snapshot(rf.snapshot_names()[0])

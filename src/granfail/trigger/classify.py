@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..params import ParameterError, check_int, check_real
 from .probe import Probe
 
 __all__ = ["MECHANISMS", "ClassifyCriterion", "LaterChange", "Classification", "classify"]
@@ -69,16 +70,12 @@ class ClassifyCriterion:
     max_later_changes: int = 40
 
     def __post_init__(self):
-        for k in ("follow_time", "slow_rise_factor"):
-            v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{k}={v!r}: must be a finite number > 0")
+        for k in ("follow_time", "slow_rise_factor", "overlap_min", "follow_fraction"):
+            check_real(k, getattr(self, k), positive=True)
         for k in ("overlap_min", "follow_fraction"):
-            v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and 0 < v <= 1):
-                raise ValueError(f"{k}={v!r}: must be in (0, 1]")
-        if not (isinstance(self.max_later_changes, int) and self.max_later_changes >= 0):
-            raise ValueError(f"max_later_changes={self.max_later_changes!r}: must be an integer >= 0")
+            if not getattr(self, k) <= 1:
+                raise ParameterError(f"{k}={getattr(self, k)!r}: must be in (0, 1]")
+        check_int("max_later_changes", self.max_later_changes, minimum=0)
 
 
 @dataclass

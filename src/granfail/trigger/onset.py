@@ -63,6 +63,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..params import ParameterError, check_int, check_real
+
 __all__ = ["OnsetCriterion", "Onset", "TriggerEvents", "find_onset", "trigger_events", "failure_crossings"]
 
 
@@ -86,22 +88,20 @@ class OnsetCriterion:
     max_iterations: int = 20
 
     def __post_init__(self):
-        for k in ("background_window", "background_gap", "rise_rate"):
-            v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and v > 0):
-                raise ValueError(f"{k}={v!r}: must be a positive number")
+        for k in ("background_window", "background_gap"):
+            check_real(k, getattr(self, k), positive=True)
+        # rise_rate may be inf (no walk back over the rise, module docstring)
+        if not (isinstance(self.rise_rate, (int, float)) and not isinstance(self.rise_rate, bool)
+                and self.rise_rate > 0):
+            raise ParameterError(f"rise_rate={self.rise_rate!r}: must be a positive number (inf allowed)")
         for k in ("lag", "compound_window"):
-            v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{k}={v!r}: must be a finite number >= 0")
+            check_real(k, getattr(self, k), positive=True, allow_zero=True)
         if not self.background_factor >= 1:
             raise ValueError(f"background_factor={self.background_factor!r}: must be >= 1")
         if not (math.isfinite(self.failure_factor) and self.failure_factor > self.background_factor):
             raise ValueError(f"failure_factor={self.failure_factor!r}: must be finite and > background_factor")
         for k in ("min_background_points", "max_iterations"):
-            v = getattr(self, k)
-            if not (isinstance(v, int) and v >= 1):
-                raise ValueError(f"{k}={v!r}: must be an integer >= 1")
+            check_int(k, getattr(self, k), minimum=1)
 
 
 @dataclass(frozen=True)

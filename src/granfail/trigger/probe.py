@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..contacts import OPEN, contact_network, is_sliding
-from ..modes import classify_null_modes, load_rate_vector, stability_measures, velocity_vector
+from ..modes import classify_null_modes, full_velocity, load_rate_vector, stability_measures, velocity_vector
 from ..params import SceneParams
 from ..protocols import LoadingProtocol
 from ..scene import State
@@ -214,17 +214,6 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
         pr.nontrivial_full = dofs.expand(modes.nontrivial)
         pr.dof_index = dofs.full_index.copy()
     return pr
-
-
-def full_velocity(state: State) -> np.ndarray:
-    """(v_x, v_y, r omega) per grain, then the wall velocities: 3 N + 4 entries."""
-    n = state.n
-    v = np.empty(3 * n + 4)
-    g = v[:3 * n].reshape(n, 3)
-    g[:, :2] = state.vel
-    g[:, 2] = state.radius * state.omega
-    v[3 * n:] = state.wall_vel
-    return v
 
 
 def overlap_with(reference: Probe, state: State) -> float:
