@@ -15,7 +15,7 @@ import pytest
 
 from granfail import ensemble as E
 from granfail.cli import main
-from test_runs import _cli, _wait_for
+from test_runs import _cli, _complete_segments, _wait_for
 
 FAST = ["preparation.compress_time=6", "preparation.settle_time=4", "loading.snapshot_interval=10",
         "loading.t_max=60"]
@@ -33,8 +33,7 @@ def _summaries(out, seeds=SEEDS):
 
 
 def _has_checkpoint(out, seed):
-    seg = os.path.join(E.seed_folder(str(out), seed), "run.h5.segments")
-    return os.path.isdir(seg) and any(f.startswith("seg-") for f in os.listdir(seg))
+    return bool(_complete_segments(os.path.join(E.seed_folder(str(out), seed), "run.h5.segments")))
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +84,7 @@ def test_sigkill_then_rerun_equals_the_uninterrupted_ensemble(tmp_path, referenc
         finally:
             p.send_signal(signal.SIGKILL)
             p.communicate(timeout=60)
-        if E.seed_state(E.seed_folder(str(out), 1)) == "partial":
+        if E.seed_state(E.seed_folder(str(out), 1)) == "partial" and _has_checkpoint(out, 1):
             break
     else:
         pytest.fail("in 4 attempts the kill never hit seed 1 mid-run")

@@ -7,6 +7,7 @@ history, fails here.
 """
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -54,6 +55,13 @@ def _same_summary(s, ref):
     assert set(s) == set(ref)
     diff = {k: (s[k], ref[k]) for k in ref if k not in VOLATILE and s[k] != ref[k]}
     assert not diff
+
+
+def _complete_segments(seg) -> list:
+    """The segments renamed into place; a segment being written has a
+    temporary name (``seg-NNNNNN.h5.tmpPID``) and holds no checkpoint yet."""
+    seg = os.fspath(seg)
+    return [n for n in os.listdir(seg) if re.fullmatch(r"seg-\d{6}\.h5", n)] if os.path.isdir(seg) else []
 
 
 def _cli(*args, cwd=None, wait=True, **kw):
@@ -129,8 +137,7 @@ def test_sigkill_then_resume_gives_the_uninterrupted_run(tmp_path, reference):
     out = tmp_path / "k"
     p = _cli("run", "--out", str(out), *CLI_FAST, wait=False)
     seg = out / "run.h5.segments"
-    _wait_for(lambda: seg.is_dir() and len([n for n in os.listdir(seg) if n.startswith("seg-")]) >= 3
-              or p.poll() is not None)
+    _wait_for(lambda: len(_complete_segments(seg)) >= 3 or p.poll() is not None)
     p.kill()
     p.wait()
     if (out / "run.h5").exists():
@@ -149,7 +156,7 @@ def test_sigterm_and_ctrl_c_write_a_checkpoint(tmp_path, reference, sig, code):
     out = tmp_path / "t"
     p = _cli("run", "--out", str(out), *CLI_FAST, wait=False)
     seg = out / "run.h5.segments"
-    _wait_for(lambda: seg.is_dir() and any(n.startswith("seg-") for n in os.listdir(seg)) or p.poll() is not None)
+    _wait_for(lambda: _complete_segments(seg) or p.poll() is not None)
     p.send_signal(sig)
     _, err = p.communicate(timeout=120)
     if p.returncode == 0:
@@ -168,16 +175,21 @@ def test_sigterm_and_ctrl_c_write_a_checkpoint(tmp_path, reference, sig, code):
 
 # ---------------------------------------------------------------------------- one writer, no silent overwrite
 
-def test_second_writer_is_refused_and_the_first_run_is_intact(tmp_path, reference):
+def test_second_writer_is_refused_and_the_first_run_is_intact(tmp_path, reference, capsys):
     ref_dir, ref = reference
     out = tmp_path / "c"
     first = _cli("run", "--out", str(out), *CLI_FAST, wait=False)
     _wait_for(lambda: (out / "run.h5.lock").exists() or first.poll() is not None)
-    rc, _, err = _cli("run", "--out", str(out), *CLI_FAST)
-    rc_over, _, err_over = _cli("run", "--out", str(out), *CLI_FAST, "--overwrite")
+    # the second writer runs in this process: a subprocess's start-up on a
+    # loaded machine can outlast the first run
+    rc = main(["run", "--out", str(out), *CLI_FAST])
+    err = capsys.readouterr().err
+    rc_over = main(["run", "--out", str(out), *CLI_FAST, "--overwrite"])
+    err_over = capsys.readouterr().err
+    first_was_running = first.poll() is None
     _, err1 = first.communicate(timeout=300)
     assert first.returncode == 0, err1
-    if rc == 0:
+    if not first_was_running and "another granfail process" not in err:
         pytest.skip("the first run finished before the second started")
     assert rc == 2 and "another granfail process is writing" in err and "pid" in err
     assert rc_over == 2 and "another granfail process" in err_over, "--overwrite does not break a lock"
