@@ -77,10 +77,10 @@ def time_full_run(seed: int = 0, repeat: int = 1):
 
 
 def main(argv=None) -> int:
-    from granfail.cli import _Parser, int_list
+    from granfail.cli import ArgumentParser, int_list
     from granfail.jsonio import check_json_target, emit_json
     argv = sys.argv[1:] if argv is None else list(argv)
-    ap = _Parser(prog="scaling/bench_dem.py", description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog="scaling/bench_dem.py", description=__doc__.splitlines()[0])
     ap.add_argument("--n-list", type=int_list, default=[16, 256, 4096, 65536],
                     help="comma-separated packing sizes (default 16,256,4096,65536)")
     ap.add_argument("--repeat", type=int, default=5, help="timed blocks per N; the median is reported (default 5)")

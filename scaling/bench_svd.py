@@ -259,11 +259,11 @@ def assess(out, ref, smax, null_rtol, fail_rtol):
 # --------------------------------------------------------------------------- driver
 
 def parse(argv):
-    from granfail.cli import _Parser, int_list, name_list
+    from granfail.cli import ArgumentParser, int_list, name_list
     from granfail.jsonio import check_json_target
     from granfail.spectrum import DEFAULT_METHOD, METHODS
 
-    p = _Parser(prog="scaling/bench_svd.py", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="scaling/bench_svd.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--n-list", type=int_list, default=list(DEFAULT_N_LIST),
                    help="comma-separated packing sizes N (default " + ",".join(map(str, DEFAULT_N_LIST)) + ")")
     p.add_argument("--kinds", type=name_list, default=list(KINDS),

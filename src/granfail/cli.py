@@ -26,7 +26,7 @@ import signal
 import sys
 import time
 
-__all__ = ["main", "CLIError"]
+__all__ = ["main", "CLIError", "ArgumentParser"]
 
 PETSC_COMMANDS = {"analyze", "trigger"}
 
@@ -35,7 +35,7 @@ class CLIError(Exception):
     """An error to report to the user as one line, with exit status 2."""
 
 
-class _Parser(argparse.ArgumentParser):
+class ArgumentParser(argparse.ArgumentParser):
     """argparse with errors as one line plus the usage, exit status 2, and no
     abbreviations (``--se`` must not quietly mean ``--seed``)."""
 
@@ -411,12 +411,12 @@ def cmd_config(args) -> int:
 
 def build_parser():
     from . import __version__
-    p = _Parser(prog="granfail", description="What triggers failure in frictional granular packings: a 2D DEM "
+    p = ArgumentParser(prog="granfail", description="What triggers failure in frictional granular packings: a 2D DEM "
                 "in a biaxial box, and the stiffness-matrix analysis of its packings with PETSc/SLEPc "
                 "(Welker & McNamara, PRE 79, 061305).", epilog=__doc__.split("\n\n")[1])
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("--version", action="version", version=f"granfail {__version__}")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
 
     r = sub.add_parser("run", help="prepare a packing and load it until failure",
                        description="Prepare (Sec. II D) and load (Sec. II E) one packing into DIR: run.h5, "
