@@ -43,6 +43,7 @@ from ..stiffness import hyperstaticity
 from .budget import contributions
 from .classify import ClassifyCriterion, LaterChange, classify
 from .energy import best_fit, total_fit
+from .localisation import Localisation, localise
 from .onset import OnsetCriterion, find_onset, failure_crossings, trigger_events
 from .probe import DENSE_LIMIT, Probe, overlap_with, probe_state
 from .replay import Replay
@@ -171,7 +172,7 @@ SUMMARY_KEYS = ("t_trigger", "R_trigger", "trigger_mechanism", "trigger_reason",
                 "trigger_kind", "second_status_change", "second_mechanism", "beta_total_fit", "beta_best_fit",
                 "beta_theory", "energy_contributions", "H_initial", "H_before", "H_at", "H_after",
                 "null_modes_before", "null_modes_at", "null_modes_during", "circuits", "circuits_initial", "nf_dot_nv",
-                "trigger_analysis_time")
+                "trigger_analysis_time", "localisation")
 
 
 @dataclass
@@ -208,6 +209,7 @@ class TriggerReport:
     circuits: dict = field(default_factory=dict)
     circuits_initial: dict = field(default_factory=dict)
     max_overlap: float = math.nan
+    localisation: Localisation | None = None
     series: dict = field(default_factory=dict, repr=False)
     fine: dict = field(default_factory=dict, repr=False)
     budget: dict = field(default_factory=dict, repr=False)
@@ -249,6 +251,8 @@ class TriggerReport:
             "circuits_initial": _circuit_counts(self.circuits_initial),
             "nf_dot_nv": num(self.before.nf_dot_nv if self.before else math.nan),
             "trigger_analysis_time": self.wall_time,
+            "localisation": None if self.localisation is None else {
+                k: num(v) for k, v in self.localisation.to_dict().items()},
         }
 
 
@@ -394,6 +398,7 @@ class _Analysis:
             m = classify(rep.before, rep.after, during, overlaps, later, exponential_rate=rep.beta_total_fit,
                          criterion=o.rules)
         rep.mechanism, rep.reason, rep.max_overlap = m.mechanism, rep.reason + m.reason, m.max_overlap
+        rep.localisation = localise(rep.after, after_state, s_p, rep.mechanism, rep.changes[0] if rep.changes else None)
         if m.second_event >= 0:
             rep.second_change, rep.second_mechanism = self.change(ev, m.second_event), m.second_mechanism
         self.progress("energy budget and series")

@@ -90,6 +90,7 @@ class Probe:
     null_nontrivial: int | None = None
     sigma_min: float = math.nan
     nontrivial_full: np.ndarray | None = field(default=None, repr=False)
+    vth_full: np.ndarray | None = field(default=None, repr=False)  # v_th (Eq. 27), full layout, with the spectrum
     dof_index: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -212,6 +213,7 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
         c = modes.counts
         pr.null_total, pr.null_nontrivial = int(c["total"]), int(c["nontrivial"])
         pr.nontrivial_full = dofs.expand(modes.nontrivial)
+        pr.vth_full = dofs.expand(np.asarray(vth, dtype=float))
         pr.dof_index = dofs.full_index.copy()
     return pr
 
