@@ -47,7 +47,7 @@ import traceback
 from dataclasses import dataclass, field
 
 __all__ = ["register", "parse_seeds", "EnsembleError", "EnsembleConfig", "SeedResult", "EnsembleReport",
-           "make_config", "seed_folder", "seed_state", "run_ensemble", "ENSEMBLE_FILE", "ERROR_FILE"]
+           "make_config", "seed_folder", "seed_state", "run_ensemble", "check_ranks_per_run", "ENSEMBLE_FILE", "ERROR_FILE"]
 
 ENSEMBLE_FILE = "ensemble.json"
 ERROR_FILE = "error.json"
@@ -305,6 +305,7 @@ class EnsembleReport:
     untriggered: list = field(default_factory=list)  # done, but the trigger analysis was not available
     ran: list = field(default_factory=list)  # SeedResult of this invocation
     ranks: int = 1
+    ranks_per_run: int = 1  # ranks working on one seed together (the DEM on the first of them)
     started: str = ""
     finished: str | None = None
     interrupted_by: int | None = None  # signal number
@@ -427,13 +428,29 @@ def _one_per_seed(results: list) -> list:
     return [best[s] for s in sorted(best) if best[s].status != "busy"]
 
 
+def check_ranks_per_run(ranks_per_run, size: int) -> int:
+    """``ranks_per_run`` checked against the number of ranks (EnsembleError, one line)."""
+    r = ranks_per_run
+    if isinstance(r, bool) or not isinstance(r, int) or r < 1:
+        raise EnsembleError(f"--ranks-per-run {r!r}: expected a positive number of ranks per seed")
+    if size % r:
+        raise EnsembleError(f"--ranks-per-run {r}: the {size} rank{'s' if size > 1 else ''} of this job "
+                            f"cannot be split into groups of {r} (the number of ranks must be a multiple of it)")
+    return r
+
+
 def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, comm=None, interrupt=None,
-                 quiet: bool = True) -> EnsembleReport:
+                 quiet: bool = True, ranks_per_run: int = 1) -> EnsembleReport:
     """Bring every seed of ``seeds`` to done in ``out`` (see the module doc).
     ``comm``: an mpi4py communicator whose ranks share the work (None: this
-    process alone). Every rank returns the same report."""
+    process alone). ``ranks_per_run``: the size of the groups of consecutive
+    ranks that work on one seed together. Every rank returns the same report."""
     rank, size = (comm.Get_rank(), comm.Get_size()) if comm is not None else (0, 1)
-    rep = EnsembleReport(out=out, config=cfg, seeds=list(seeds), ranks=size, started=_now())
+    check_ranks_per_run(ranks_per_run, size)
+    if ranks_per_run > 1:
+        raise EnsembleError(f"--ranks-per-run {ranks_per_run}: groups of ranks are not implemented yet")
+    rep = EnsembleReport(out=out, config=cfg, seeds=list(seeds), ranks=size, ranks_per_run=ranks_per_run,
+                         started=_now())
     error = None
     if rank == 0:
         try:
@@ -486,6 +503,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="ensemble folder (one seed-SSSSSS/ per seed)")
     p.add_argument("--config", metavar="FILE", help="TOML or JSON configuration for every seed (no scene.seed)")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="set one configuration key")
+    p.add_argument("--ranks-per-run", type=int, default=1, metavar="R",
+                   help="ranks per seed (default 1): groups of R consecutive ranks each work on one seed, the DEM "
+                        "on the group's first rank, the stiffness matrices and SLEPc solves on all R")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an ensemble of another configuration in DIR (removes its seed folders)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -525,9 +545,10 @@ def cmd_ensemble(args) -> int:
         cfg = make_config(args.n, args.config, args.set or [])
         check_json_target(args.json)
         comm = world_comm()
+        check_ranks_per_run(args.ranks_per_run, 1 if comm is None else comm.Get_size())
         with StopRequest() as stop:
             rep = run_ensemble(cfg, seeds, args.out, overwrite=args.overwrite, comm=comm, interrupt=stop,
-                               quiet=args.quiet)
+                               quiet=args.quiet, ranks_per_run=args.ranks_per_run)
     except EnsembleError as e:
         raise CLIError(str(e)) from None
     if comm is None or comm.Get_rank() == 0:
