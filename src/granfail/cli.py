@@ -458,8 +458,9 @@ def build_parser():
 
     from . import analyze
     analyze.register(sub)
-    from . import ensemble, table
+    from . import ensemble, study, table
     ensemble.register(sub)
+    study.register(sub)
     table.register(sub)
 
     pl = sub.add_parser("plot", help="draw a run's series, or the packing of one snapshot",

@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# A granfail study on a SLURM cluster, driven by one TOML study file (see jobs/studies/ and the README's
+# "Studies"):
+#   sbatch jobs/study.slurm jobs/studies/cluster_n65536.toml [granfail study options]
+#   sbatch --nodes=4 --ntasks=256 --time=24:00:00 jobs/study.slurm jobs/studies/cluster_n65536.toml
+#   OUT=/scratch/$USER/n65536 sbatch jobs/study.slurm jobs/studies/cluster_n65536.toml   (--out elsewhere)
+# Submit from the repository (the job runs in the folder it was submitted from; the log goes there).
+#
+# Resubmitting the same command resumes: finished seeds are skipped, unfinished ones continue from their
+# last checkpoint, and study.json / ensemble.json are rewritten with the counts. So a study longer than
+# the wall-time limit is run by submitting the script again (or a chain: sbatch --dependency=afterany:ID).
+#
+# The header below is a default, overridden by sbatch's own options. ntasks must be a multiple of the
+# study's ranks_per_run (each group of ranks_per_run ranks runs one packing at a time, the DEM on one of
+# them); ntasks / ranks_per_run packings run at once.
+#SBATCH --job-name=granfail-study
+#SBATCH --nodes=1
+#SBATCH --ntasks=32
+#SBATCH --cpus-per-task=1
+#SBATCH --time=12:00:00
+#SBATCH --output=granfail-study-%j.log
+# 120 s before the time limit SLURM sends SIGTERM to this script (B: the batch shell), which passes it on
+# to every rank: each running seed writes a checkpoint and stops, the study writes study.json and exits
+# 128 + 15; nothing more than that minute is lost.
+#SBATCH --signal=B:TERM@120
+set -euo pipefail
+[ $# -ge 1 ] || { echo "usage: sbatch $0 STUDY.toml [granfail study options]" >&2; exit 2; }
+STUDY=$(realpath -- "$1"); shift
+args=("$@")
+[ -z "${OUT:-}" ] || args+=(--out "$(realpath -m -- "$OUT")")
+cd "${SLURM_SUBMIT_DIR:-$(dirname "$0")/..}"
+[ -x ./setup.sh ] || { echo "$0: submit from the granfail repository (no ./setup.sh in $PWD)" >&2; exit 2; }
+./setup.sh                      # on the login node's software stack: load your MPI/PETSc modules first
+PY=$PWD/.venv/bin/python
+OUT=$("$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"} --dry-run --json - \
+      | "$PY" -c 'import json, sys; print(json.load(sys.stdin)["out"])')
+NT=${SLURM_NTASKS:-1}
+export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1   # one core per rank
+if command -v srun >/dev/null 2>&1 && [ -n "${SLURM_JOB_ID:-}" ]; then
+  # srun passes SIGTERM on to every task itself; --kill-on-bad-exit=0: a rank that ends first is not a crash
+  cmd=(srun --kill-on-bad-exit=0 -n "$NT" "$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"})
+else
+  # mpirun kills its ranks one second after a SIGTERM unless told to wait: give them time to checkpoint
+  export OMPI_MCA_odls_base_sigkill_timeout=90
+  [ "$(id -u)" -ne 0 ] || export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
+  cmd=(mpirun -n "$NT" "$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"})
+fi
+echo "granfail study: $STUDY -> $OUT on $NT rank(s): ${cmd[*]}"
+"${cmd[@]}" & child=$!
+trap 'kill -TERM "$child" 2>/dev/null || true' TERM INT
+rc=0
+while :; do
+  wait "$child" && rc=0 || rc=$?
+  kill -0 "$child" 2>/dev/null || break    # wait returned for a trapped signal: the study still runs
+done
+trap - TERM INT
+if [ "$rc" -lt 128 ] && [ -f "$OUT/study.json" ]; then
+  mapfile -t dirs < <("$PY" -c 'import json, os, sys
+d = json.load(open(sys.argv[1]))
+print("\n".join(os.path.join(d["out"], e["folder"]) for e in d["ensembles"] if e["done"]))' "$OUT/study.json")
+  if [ "${#dirs[@]}" -gt 0 ] && "$PY" -m granfail table "${dirs[@]}" > "$OUT/tables.txt"; then
+    echo "tables: $OUT/tables.txt"
+  fi
+fi
+echo "granfail study: exit status $rc (0: all done; 1: seeds failed or missing, see $OUT/study.json;" \
+     "143: stopped at the time limit, resubmit to resume)"
+exit "$rc"
