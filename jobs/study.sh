@@ -44,7 +44,9 @@ trap - TERM INT
 if [ "$rc" -lt 128 ] && [ -f "$OUT/study.json" ]; then
   mapfile -t dirs < <("$PY" -c 'import json, os, sys
 d = json.load(open(sys.argv[1]))
-print("\n".join(os.path.join(d["out"], e["folder"]) for e in d["ensembles"] if e["done"]))' "$OUT/study.json")
+for e in d["ensembles"]:
+    if e["done"]:
+        print(os.path.join(d["out"], e["folder"]))' "$OUT/study.json")
   if [ "${#dirs[@]}" -gt 0 ] && "$PY" -m granfail table "${dirs[@]}" > "$OUT/tables.txt"; then
     echo "tables: $OUT/tables.txt"
   fi

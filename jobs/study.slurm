@@ -39,15 +39,24 @@ export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1   # one core per rank
 if command -v srun >/dev/null 2>&1 && [ -n "${SLURM_JOB_ID:-}" ]; then
   # srun passes SIGTERM on to every task itself; --kill-on-bad-exit=0: a rank that ends first is not a crash
   cmd=(srun --kill-on-bad-exit=0 -n "$NT" "$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"})
+  forward() { kill -TERM "$child" 2>/dev/null || true; }
 else
-  # mpirun kills its ranks one second after a SIGTERM unless told to wait: give them time to checkpoint
-  export OMPI_MCA_odls_base_sigkill_timeout=90
   [ "$(id -u)" -ne 0 ] || export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
   cmd=(mpirun -n "$NT" "$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"})
+  if [ "${SLURM_JOB_NUM_NODES:-1}" -gt 1 ]; then
+    # ranks on other nodes are reached only through mpirun, which passes SIGTERM on and kills the ranks
+    # odls_base_sigkill_timeout seconds later (default 1: no time to checkpoint), then lingers about as
+    # long again (exit status 1): 45 s keeps the whole stop inside the 120 s
+    export OMPI_MCA_odls_base_sigkill_timeout=45
+    forward() { kill -TERM "$child" 2>/dev/null || true; }
+  else
+    # one node: every rank is a child of mpirun; they get the signal, and mpirun ends with them (143)
+    forward() { pkill -TERM -P "$child" 2>/dev/null || kill -TERM "$child" 2>/dev/null || true; }
+  fi
 fi
 echo "granfail study: $STUDY -> $OUT on $NT rank(s): ${cmd[*]}"
 "${cmd[@]}" & child=$!
-trap 'kill -TERM "$child" 2>/dev/null || true' TERM INT
+trap forward TERM INT
 rc=0
 while :; do
   wait "$child" && rc=0 || rc=$?
@@ -57,7 +66,9 @@ trap - TERM INT
 if [ "$rc" -lt 128 ] && [ -f "$OUT/study.json" ]; then
   mapfile -t dirs < <("$PY" -c 'import json, os, sys
 d = json.load(open(sys.argv[1]))
-print("\n".join(os.path.join(d["out"], e["folder"]) for e in d["ensembles"] if e["done"]))' "$OUT/study.json")
+for e in d["ensembles"]:
+    if e["done"]:
+        print(os.path.join(d["out"], e["folder"]))' "$OUT/study.json")
   if [ "${#dirs[@]}" -gt 0 ] && "$PY" -m granfail table "${dirs[@]}" > "$OUT/tables.txt"; then
     echo "tables: $OUT/tables.txt"
   fi

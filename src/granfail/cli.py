@@ -1,4 +1,5 @@
-"""The ``granfail`` command: ``run``, ``resume``, ``analyze``, ``ensemble``, ``table``, ``plot``, ``config``
+"""The ``granfail`` command: ``run``, ``resume``, ``analyze``, ``ensemble``, ``study``, ``table``, ``plot``,
+``config``
 (the benchmarks are scripts: ``scaling/bench_svd.py``, ``scaling/bench_dem.py``).
 
 One grammar for every subcommand:
