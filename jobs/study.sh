@@ -11,18 +11,23 @@ set -euo pipefail
 [ $# -ge 1 ] || { echo "usage: $0 STUDY.toml [P [granfail study options]]" >&2; exit 2; }
 STUDY=$(realpath -- "$1")       # before the cd: a relative path names a file of the caller's folder
 P=${2:-$(nproc)}
+[[ "$P" =~ ^[1-9][0-9]*$ ]] || { echo "$0: P = '$P': expected a number of MPI ranks" >&2; exit 2; }
 shift $(( $# >= 2 ? 2 : 1 ))
 args=()                         # --out relative to the caller's folder too
 while [ $# -gt 0 ]; do
-  if [ "$1" = "--out" ] && [ $# -ge 2 ]; then args+=(--out "$(realpath -m -- "$2")"); shift 2
-  else args+=("$1"); shift; fi
+  case $1 in
+    --out) [ $# -ge 2 ] || { echo "$0: --out needs a folder" >&2; exit 2; }
+           args+=(--out "$(realpath -m -- "$2")"); shift 2 ;;
+    --out=*) args+=(--out "$(realpath -m -- "${1#--out=}")"); shift ;;
+    *) args+=("$1"); shift ;;
+  esac
 done
 cd "$(dirname "$0")/.."
 ./setup.sh
 PY=.venv/bin/python
 # the file is checked (and its out resolved) before any rank starts
-OUT=$("$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"} --dry-run --json - \
-      | "$PY" -c 'import json, sys; print(json.load(sys.stdin)["out"])')
+plan=$("$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"} --dry-run --json -) || exit $?
+OUT=$("$PY" -c 'import json, sys; print(json.loads(sys.argv[1])["out"])' "$plan")
 cmd=("$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"})
 if [ "$P" -gt 1 ]; then
   [ "$(id -u)" -ne 0 ] || export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1

@@ -32,8 +32,8 @@ cd "${SLURM_SUBMIT_DIR:-$(dirname "$0")/..}"
 [ -x ./setup.sh ] || { echo "$0: submit from the granfail repository (no ./setup.sh in $PWD)" >&2; exit 2; }
 ./setup.sh                      # on the login node's software stack: load your MPI/PETSc modules first
 PY=$PWD/.venv/bin/python
-OUT=$("$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"} --dry-run --json - \
-      | "$PY" -c 'import json, sys; print(json.load(sys.stdin)["out"])')
+plan=$("$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"} --dry-run --json -) || exit $?
+OUT=$("$PY" -c 'import json, sys; print(json.loads(sys.argv[1])["out"])' "$plan")
 NT=${SLURM_NTASKS:-1}
 export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1   # one core per rank
 if command -v srun >/dev/null 2>&1 && [ -n "${SLURM_JOB_ID:-}" ]; then

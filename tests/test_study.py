@@ -355,6 +355,14 @@ def test_jobs_study_sh_under_mpirun_2_equals_the_serial_study(tmp_path, serial):
     assert (out / "tables.txt").read_text().startswith(f"granfail table: {out / 'n16'}\n")
 
 
+def test_jobs_study_sh_refuses_a_bad_study_file_before_starting_mpirun(tmp_path):
+    path = _write(tmp_path, TINY.replace('seeds = "0-1"', 'seeds = "1-0"'))
+    p = subprocess.run([os.path.join(ROOT, "jobs", "study.sh"), path, "2"], cwd=str(tmp_path), env=_script_env(),
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and p.stderr.strip().splitlines()[-1].endswith("the range 1-0 is empty (1 > 0)")
+    assert "mpirun" not in p.stderr and sorted(os.listdir(tmp_path)) == ["s.toml"]
+
+
 @needs_mpirun
 def test_sigterm_to_jobs_study_sh_checkpoints_every_rank_and_stops_the_study(tmp_path):
     """SIGTERM (a batch time limit) to the script reaches both ranks, which

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import datetime
 import os
 import shlex
 import sys
@@ -107,12 +106,6 @@ def _int(where: str, v, least: int) -> int:
     return v
 
 
-def _table(where: str, v) -> dict:
-    if not isinstance(v, dict):
-        raise StudyError(f"{where}: expected a table, got {_kind(v)}")
-    return v
-
-
 def _unknown(where: str, table: dict, known) -> None:
     for key in table:
         if key not in known:
@@ -153,8 +146,10 @@ def _word(v) -> str:
 
 def _solver(where: str, v) -> tuple:
     from ._petsc import PROJECT_PREFIX
+    if not isinstance(v, dict):
+        raise StudyError(f"{where}: expected a table, got {_kind(v)}")
     out = []
-    for name, value in _table(where, v).items():
+    for name, value in v.items():
         if name.startswith("-"):
             raise StudyError(f"{where}.{name}: write the option without its dash ({name.lstrip('-')})")
         if not name.startswith(PROJECT_PREFIX):
@@ -435,15 +430,11 @@ def _stop_signal(comm, interrupt):
     return sig or None
 
 
-def _now() -> str:
-    return datetime.datetime.now().isoformat(timespec="seconds")
-
-
 def run_study(study: Study, only_n=None, comm=None, interrupt=None, quiet: bool = True) -> StudyReport:
     """Run the study's ensembles (those of ``only_n``, or all) in order into
     ``study.out`` (see the module doc); every rank of ``comm`` returns the
     same report, which covers every N of the study."""
-    from .ensemble import run_ensemble
+    from .ensemble import _now, run_ensemble
     from .jsonio import write_json_atomic
     rank, size = (comm.Get_rank(), comm.Get_size()) if comm is not None else (0, 1)
     error, chosen = None, ()
