@@ -30,14 +30,17 @@ args=("$@")
 [ -z "${OUT:-}" ] || args+=(--out "$(realpath -m -- "$OUT")")
 cd "${SLURM_SUBMIT_DIR:-$(dirname "$0")/..}"
 [ -x ./setup.sh ] || { echo "$0: submit from the granfail repository (no ./setup.sh in $PWD)" >&2; exit 2; }
-./setup.sh                      # on the login node's software stack: load your MPI/PETSc modules first
+# fast when .venv exists; build it once on a login node, with the site's MPI/PETSc modules loaded
+# (GRANFAIL_PYTHON=... picks a Python that has petsc4py/slepc4py/mpi4py), and load the same modules here
+./setup.sh
 PY=$PWD/.venv/bin/python
 plan=$("$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"} --dry-run --json -) || exit $?
 OUT=$("$PY" -c 'import json, sys; print(json.loads(sys.argv[1])["out"])' "$plan")
 NT=${SLURM_NTASKS:-1}
 export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1   # one core per rank
 if command -v srun >/dev/null 2>&1 && [ -n "${SLURM_JOB_ID:-}" ]; then
-  # srun passes SIGTERM on to every task itself; --kill-on-bad-exit=0: a rank that ends first is not a crash
+  # srun passes SIGTERM on to every task itself; --kill-on-bad-exit=0: a rank that ends first is not a crash.
+  # An mpi4py built on Open MPI may need srun's PMIx: export SLURM_MPI_TYPE=pmix (see srun --mpi=list)
   cmd=(srun --kill-on-bad-exit=0 -n "$NT" "$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"})
   forward() { kill -TERM "$child" 2>/dev/null || true; }
 else

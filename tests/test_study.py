@@ -120,6 +120,14 @@ def test_refusals_name_the_file_and_nothing_else_is_needed(tmp_path, capsys):
     assert sorted(os.listdir(tmp_path)) == ["s.toml"]
 
 
+def test_an_out_that_is_a_file_is_refused(tmp_path, capsys):
+    path = _write(tmp_path, TINY)
+    (tmp_path / "out").write_text("x")
+    assert main(["study", path, "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err.strip() == f"granfail study: error: {tmp_path / 'out'}: exists and is not a folder"
+    assert (tmp_path / "out").read_text() == "x"
+
+
 def test_ranks_per_run_that_does_not_divide_the_processes_is_refused(tmp_path, capsys):
     path = _write(tmp_path, TINY + "ranks_per_run = 2\n")
     assert main(["study", path]) == 2
@@ -237,7 +245,7 @@ def test_a_tiny_study_runs_each_n_as_an_ensemble_and_writes_study_json(serial):
     assert sorted(os.listdir(out)) == ["n16", "study.json"]
     d = json.loads((out / "study.json").read_text())
     assert d["format"] == "granfail-study" and d["exit_status"] == 0 and d["interrupted_by"] is None
-    assert d["out"] == str(out) and d["processes"] == 1 and d["solver"] == {}
+    assert d["out"] == str(out) and d["processes"] == 1 and d["solver"] == {} and d["study_text"] == TINY
     (row,) = d["ensembles"]
     assert {k: row[k] for k in ("n", "folder", "seeds", "n_seeds", "ranks_per_run", "done", "failed", "missing",
                                 "status", "ran", "processes")} == {

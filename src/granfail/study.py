@@ -80,6 +80,7 @@ class Study:
     out: str
     ensembles: tuple
     solver: tuple = ()
+    text: str = field(default="", repr=False)  # the file as read, kept in study.json
 
     def select(self, only_n=None) -> tuple:
         """The ensembles whose N is in ``only_n`` (all when it is empty), in file order."""
@@ -200,7 +201,8 @@ def read_study(path: str, out: str | None = None) -> Study:
         raise StudyError(f"{path}: no such file")
     try:
         with open(path, "rb") as fh:
-            data = tomllib.loads(fh.read().decode())
+            source = fh.read().decode()
+        data = tomllib.loads(source)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise StudyError(f"{path}: not valid TOML ({e})") from None
     except OSError as e:
@@ -241,7 +243,7 @@ def read_study(path: str, out: str | None = None) -> Study:
         except (EnsembleError, ParameterError) as e:
             raise StudyError(f"{where}: {e}") from None
         ensembles.append(ens)
-    return Study(path=os.path.abspath(path), out=folder, ensembles=tuple(ensembles), solver=solver)
+    return Study(path=os.path.abspath(path), out=folder, ensembles=tuple(ensembles), solver=solver, text=source)
 
 
 # --------------------------------------------------------------------------- the plan and the report
@@ -260,8 +262,9 @@ def _check_folder(study: Study, ens: StudyEnsemble) -> str:
     earlier run of the study, resumed)."""
     from .ensemble import ENSEMBLE_FILE, _read_json
     folder = os.path.join(study.out, ens.folder)
-    if os.path.exists(folder) and not os.path.isdir(folder):
-        raise StudyError(f"{folder}: exists and is not a folder")
+    for path in (study.out, folder):
+        if os.path.exists(path) and not os.path.isdir(path):
+            raise StudyError(f"{path}: exists and is not a folder")
     path = os.path.join(folder, ENSEMBLE_FILE)
     if not os.path.exists(path):
         return "new"
@@ -335,6 +338,7 @@ class StudyReport:
     processes: int
     solver: dict
     ensembles: list  # EnsembleOutcome, one per N of the study
+    study_text: str = ""  # the study file as this invocation read it
     started: str = ""
     finished: str | None = None
     interrupted_by: int | None = None
@@ -480,7 +484,7 @@ def run_study(study: Study, only_n=None, comm=None, interrupt=None, quiet: bool 
                             "done" if o.done == o.n_seeds else "incomplete")
             rows.append(o)
         report = StudyReport(study=study.path, out=study.out, processes=size, solver=dict(study.solver),
-                             ensembles=rows, started=started, finished=_now(),
+                             ensembles=rows, study_text=study.text, started=started, finished=_now(),
                              interrupted_by=int(signal_seen) if signal_seen else None)
         os.makedirs(study.out, exist_ok=True)
         write_json_atomic(os.path.join(study.out, STUDY_FILE), report.to_dict())
