@@ -17,6 +17,7 @@ import scipy.sparse as sp
 from granfail._petsc import PETSc
 from granfail.contacts import contact_network, is_sliding
 from granfail.params import SceneParams
+from granfail.petsc import is_symmetric
 from granfail.protocols import LoadingProtocol, PreparationProtocol, load, prepare
 from granfail.spectrum import (METHODS, RESIDUAL_RTOL, SMALL_RTOL, SpectrumError,
                                dense_singular_triplets, smallest_singular_triplets)
@@ -265,7 +266,12 @@ def test_non_convergence_raises(dem_matrices):
     with petsc_options(**eps_limits):
         with pytest.raises(SpectrumError, match="eps_converged_reason"):
             smallest_singular_triplets(a, 10, method="cross_sinvert")
-    with petsc_options(granfail_svd_pinv_svd_max_it="1", granfail_svd_pinv_svd_ncv="12"):
+    # k256 is symmetric: lu_pinv runs block Krylov on it unless told to use Lanczos
+    assert is_symmetric(a, np.linalg.norm(dem_matrices["k256"].toarray(), 2))
+    with petsc_options(granfail_svd_pinv_block_max_it="1", granfail_svd_pinv_block_tol="1e-16"):
+        with pytest.raises(SpectrumError, match="pinv_block_max_it"):
+            smallest_singular_triplets(a, 10, method="lu_pinv")
+    with petsc_options(granfail_svd_pinv_svd_max_it="1", granfail_svd_pinv_svd_ncv="12", granfail_svd_pinv_block="0"):
         with pytest.raises(SpectrumError, match="pinv_svd_converged_reason"):
             smallest_singular_triplets(a, 10, method="lu_pinv")
         # the default falls back to cross_sinvert, and raises only when that fails too

@@ -25,8 +25,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["gather", "apply", "orthonormal", "rayleigh_ritz", "random_block", "project_out",
-           "ProjectedOperator", "mumps_lu", "mumps_null_pivot_detection", "mat_solve"]
+__all__ = ["gather", "apply", "orthonormal", "range_basis", "rayleigh_ritz", "random_block", "project_out",
+           "ProjectedOperator", "mumps_lu", "mumps_null_pivot_detection", "mat_solve", "is_symmetric",
+           "GRAM_RTOL"]
 
 
 def _PETSc():
@@ -44,13 +45,40 @@ def gather(vec) -> np.ndarray:
 
 
 def apply(A, X: np.ndarray, transpose: bool = False) -> np.ndarray:
-    """A @ X (or A^T @ X) for a replicated dense block X (n, p), result replicated."""
+    """A @ X (or A^T @ X) for a replicated dense block X (n, p), result replicated.
+
+    A block of several columns goes through one sparse-times-dense product
+    (MatMatMult: one pass over A for all columns, 2.5x faster than a loop of
+    MatMult at p = 250, N = 65536). MatTransposeMatMult measured no faster
+    than a loop of MatMultTranspose there, so a wide block (p >= 32) is
+    multiplied by an explicit A^T (MatTranspose, 0.1-0.2 s) instead.
+    """
+    n, p = A.getSize()[0], X.shape[1]
+    if transpose and p >= 32:
+        At = A.transpose(_PETSc().Mat())
+        try:
+            return apply(At, X)
+        finally:
+            At.destroy()
+    if p > 1 and not transpose:
+        r0, r1 = A.getOwnershipRange()
+        pcomm = A.getComm()
+        B = _dense(X[r0:r1], n, pcomm)
+        C = None
+        try:
+            C = A.matMult(B)
+            local = np.array(C.getDenseArray(), order="F")
+        finally:
+            B.destroy()
+            if C is not None:
+                C.destroy()
+        return _replicate(local, pcomm.tompi4py())
     x, y = A.createVecs()
     if transpose:
         x, y = y, x
-    out = np.empty((A.getSize()[0], X.shape[1]))
+    out = np.empty((n, p), order="F")
     r0, r1 = x.getOwnershipRange()
-    for j in range(X.shape[1]):
+    for j in range(p):
         x.setArray(X[r0:r1, j])
         (A.multTranspose if transpose else A.mult)(x, y)
         out[:, j] = gather(y)
@@ -59,19 +87,101 @@ def apply(A, X: np.ndarray, transpose: bool = False) -> np.ndarray:
     return out
 
 
+def _dense(local: np.ndarray, n: int, pcomm, writable: bool = False):
+    """A dense PETSc Mat on the local rows ``local`` (column-major, as PETSc stores it; no copy when
+    ``local`` already is), with the global row count n."""
+    arr = np.asfortranarray(local)
+    M = _PETSc().Mat().createDense(size=((arr.shape[0], n), (None, arr.shape[1])), array=arr, comm=pcomm)
+    M.assemble()
+    return M
+
+
+def _replicate(local: np.ndarray, comm) -> np.ndarray:
+    """The local row blocks of all ranks stacked (rank order = global order), on every rank."""
+    if comm.Get_size() == 1:
+        return local
+    return np.asfortranarray(np.vstack(comm.allgather(local)))
+
+
+#: a Gram matrix V^T V carries rounding ~eps |V|^2 in every entry, so it resolves the singular values of V
+#: only down to ~sqrt(eps) times the largest; the Gram-based steps below decide nothing about directions
+#: whose singular value ratio is below GRAM_RTOL (1e-5, squared 1e-10: 2.5 decades above (n + p) eps for
+#: the largest blocks here, n = 191000) and leave such blocks to the SVD
+GRAM_RTOL = 1e-5
+
+
 def orthonormal(V: np.ndarray, rtol: float = 1e-8) -> np.ndarray:
     """Orthonormal basis of span(V), dropping directions with relative singular value below ``rtol``.
 
-    SVD-based so that a rank-deficient V (e.g. the halves of the +-sigma
-    eigenvectors of the cyclic matrix, which coincide) loses the duplicate
-    instead of gaining a noise vector. An empty or zero V gives ``(n, 0)``.
+    A well-conditioned V (every singular value ratio above :data:`GRAM_RTOL`,
+    so no direction is near ``rtol``) goes through its Gram matrix: the
+    eigenvectors W, eigenvalues lam of V^T V give the left singular vectors
+    ``V W lam^-1/2`` (the same basis as the SVD), then a second pass
+    (:func:`_second_pass`). That is two or three BLAS-3 passes over V instead
+    of a tall SVD (188653 x 250: 6 s against 21 s measured). Otherwise the
+    SVD decides the rank, so that a rank-deficient V (e.g. the halves of the
+    +-sigma eigenvectors of the cyclic matrix, which coincide) loses the
+    duplicate instead of gaining a noise vector. An empty or zero V gives ``(n, 0)``.
     """
     if V.size == 0 or V.shape[1] == 0:
         return np.zeros((V.shape[0], 0))
+    if rtol <= GRAM_RTOL and V.shape[1] <= V.shape[0]:
+        lam, W = np.linalg.eigh(V.T @ V)
+        if lam[-1] > 0 and lam[0] >= GRAM_RTOL ** 2 * lam[-1]:
+            return _second_pass(fmatmul(V, W[:, ::-1] / np.sqrt(lam[::-1])))
     q, s, _ = np.linalg.svd(V, full_matrices=False)
     if s[0] == 0:
         return np.zeros((V.shape[0], 0))
     return q[:, s > rtol * s[0]]
+
+
+def range_basis(B: np.ndarray, rtol: float = GRAM_RTOL):
+    """Split span(B): (Q, R) with Q an orthonormal basis of the directions of B whose singular value
+    ratio is above ``rtol`` (>= :data:`GRAM_RTOL`, where the Gram matrix is reliable) and R the
+    rest of B (``B W`` for the other eigenvectors W of B^T B), orthogonalised against Q, not normalised.
+
+    Two BLAS-3 passes over B instead of a tall SVD. R's few columns hold the
+    directions the Gram matrix cannot rank; the caller examines them
+    (``lu_pinv``: an SVD of the thin block, then a test with A), so no
+    direction of B is lost because it is small in B.
+    """
+    if rtol < GRAM_RTOL:
+        raise ValueError(f"range_basis: rtol {rtol:g} is below what a Gram matrix resolves ({GRAM_RTOL:g})")
+    n = B.shape[0]
+    if B.size == 0 or B.shape[1] == 0:
+        return np.zeros((n, 0)), np.zeros((n, 0))
+    lam, W = np.linalg.eigh(B.T @ B)
+    if not lam[-1] > 0:
+        return np.zeros((n, 0)), np.zeros((n, 0))
+    big = lam > rtol ** 2 * lam[-1]
+    keep = np.flatnonzero(big)[::-1]
+    Q = _second_pass(fmatmul(B, W[:, keep] / np.sqrt(lam[keep])))
+    R = fmatmul(B, W[:, ~big])
+    for _ in range(2):  # two classical Gram-Schmidt passes: R lies almost entirely along Q
+        R -= Q @ (Q.T @ R)
+    return Q, R
+
+
+def fmatmul(B: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``B @ M`` for a tall B and a small M, column-major like B (numpy's ``@`` returns row-major,
+    and a tall row-major block costs a copy before every PETSc or triangular-solve call)."""
+    return (M.T @ B.T).T
+
+
+def _second_pass(Q: np.ndarray) -> np.ndarray:
+    """Q made orthonormal to n eps (the rounding of B5) by one Cholesky step, unless it already is.
+
+    After the first Gram pass ``|Q^T Q - I| ~ eps cond^2`` of the block it came
+    from; ``Q R^-1`` with ``Q^T Q = R^T R`` brings that to rounding (CholeskyQR2).
+    """
+    from scipy.linalg.blas import dtrsm
+
+    C = Q.T @ Q
+    n = Q.shape[0]
+    if np.abs(C - np.eye(C.shape[0])).max() <= n * np.finfo(float).eps:
+        return Q
+    R = np.linalg.cholesky(C).T
+    return dtrsm(1.0, R, np.asfortranarray(Q), side=1, lower=0, overwrite_b=1)
 
 
 def rayleigh_ritz(A, V: np.ndarray, transpose: bool = False):
@@ -84,8 +194,18 @@ def rayleigh_ritz(A, V: np.ndarray, transpose: bool = False):
 
 
 def random_block(n: int, p: int, seed: int) -> np.ndarray:
-    """The same pseudo-random n x p block on every rank (global row order)."""
-    return np.random.default_rng(seed).standard_normal((n, p))
+    """The same pseudo-random n x p block on every rank (global row order), entries uniform in [-1, 1).
+
+    Independent continuous entries put the block's span in general position
+    with probability one, which is all the methods ask of it; uniform numbers
+    cost a third of normal ones (1.3 s for 188653 x 248 normals, measured).
+    Column-major, the layout PETSc's dense matrices use, so a block solve
+    takes it without a copy.
+    """
+    x = np.random.default_rng(seed).random((p, n))
+    x *= 2.0
+    x -= 1.0
+    return x.T
 
 
 def project_out(a: np.ndarray, Z: np.ndarray | None, comm, passes: int = 2) -> None:
@@ -182,7 +302,6 @@ def mat_solve(F, X: np.ndarray, r0: int, r1: int, comm, pcomm, transpose: bool =
     phase use A^T (what PETSc's MatSolveTranspose_MUMPS does for one
     vector), set for this call only. ``transpose`` with another solver
     raises ValueError."""
-    PETSc = _PETSc()
     if transpose:
         if F.getType() != "mumps":
             raise ValueError("mat_solve(transpose=True) needs a MUMPS factor")
@@ -192,17 +311,25 @@ def mat_solve(F, X: np.ndarray, r0: int, r1: int, comm, pcomm, transpose: bool =
         finally:
             F.setMumpsIcntl(9, 1)
     n, p = X.shape
-    B = PETSc.Mat().createDense(size=((r1 - r0, n), (None, p)), array=np.ascontiguousarray(X[r0:r1]), comm=pcomm)
-    Y = PETSc.Mat().createDense(size=((r1 - r0, n), (None, p)), comm=pcomm)
-    Y.setUp()
-    B.assemble()
-    Y.assemble()
+    B = _dense(X[r0:r1], n, pcomm)
+    # the solution is written straight into ``out`` (PETSc keeps a column-major array's storage): no
+    # copy of the n x p result, which near failure is 360 MB
+    out = np.empty((r1 - r0, p), order="F")
+    Y = _dense(out, n, pcomm)
     try:
         F.matSolve(B, Y)
-        local = Y.getDenseArray().copy()
     finally:
         B.destroy()
         Y.destroy()
-    if comm.Get_size() == 1:
-        return local
-    return np.vstack(comm.allgather(local))
+    return _replicate(out, comm)
+
+
+def is_symmetric(A, scale: float) -> bool:
+    """A == A^T up to rounding: |A - A^T|_F <= 1e-14 ``scale`` sqrt(n) (``scale`` ~ |A|_2)."""
+    PETSc = _PETSc()
+    At = A.transpose(PETSc.Mat())
+    try:
+        At.axpy(-1.0, A)
+        return At.norm(PETSc.NormType.FROBENIUS) <= 1e-14 * scale * np.sqrt(A.getSize()[0])
+    finally:
+        At.destroy()

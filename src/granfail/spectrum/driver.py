@@ -5,14 +5,13 @@ cross-check) and the LAPACK reference :func:`dense_singular_triplets`.
 """
 from __future__ import annotations
 
-import math
 import time
 from typing import Any, Mapping
 
 import numpy as np
 
 from .._petsc import SolverOptions
-from ..petsc import apply, mumps_lu, rayleigh_ritz
+from ..petsc import apply, is_symmetric, mumps_lu, rayleigh_ritz
 from .cross_sinvert import CrossSinvert
 from .cyclic_sinvert import CyclicSinvert
 from .lu_pinv import LuPinv
@@ -103,17 +102,6 @@ def mumps_null_pivots(A, rtol: float, prefix: str, timer=None) -> int:
             ksp.destroy()
 
 
-def _is_symmetric(A, smax: float) -> bool:
-    """A == A^T up to rounding (k is symmetric while no contact slides)."""
-    PETSc = _PETSc()
-    At = A.transpose(PETSc.Mat())
-    try:
-        At.axpy(-1.0, A)
-        return At.norm(PETSc.NormType.FROBENIUS) <= 1e-14 * smax * math.sqrt(A.getSize()[0])
-    finally:
-        At.destroy()
-
-
 def smallest_singular_triplets(A, nsv: int = 10, comm=None, options_prefix: str = "granfail_svd_",
                                method: str | None = None, want_left: bool = True,
                                parameters: Mapping[str, Any] | None = None,
@@ -173,7 +161,9 @@ def _pair_left(A, solver, sig, Vr, U, small, symmetric: bool, method: str) -> No
     """Left vectors of the null/tiny group (step 4), written into U, Vr and sig in place.
 
     They cannot be ``A v / sigma``: the smallest of A^T on the method's left
-    block, paired with the right ones by the SVD of ``U_g^T A V_g``.
+    block, paired with the right ones by the SVD of ``U_g^T A V_g``. A null basis
+    the method handed over (:meth:`~granfail.spectrum.result.SubspaceMethod.null_bases`)
+    is already in U and not part of ``small``, nor of the method's left block.
     """
     # a symmetric A has the right vectors as left ones (up to the sign that the
     # pairing below fixes), which saves the A A^T solve
@@ -197,33 +187,75 @@ def _pair_left(A, solver, sig, Vr, U, small, symmetric: bool, method: str) -> No
     sig[small] = np.linalg.norm(apply(A, Vg), axis=0)
 
 
+def _ritz(A, V, known):
+    """Step 3 on the method's block: (sig, Vr, P, mask of the known null columns), ascending.
+
+    With ``known = (N_R, N_L, s)`` from the method (a verified null basis; V
+    then holds only the other columns) the thin SVD runs on V alone; the null
+    columns keep ``sigma = s = |A n|`` and take N_L as their left vectors (any
+    orthonormal bases of the two null spaces pair up: ``|A n - s u| <= 2 s`` and
+    ``|A^T u - s n| <= |A^T u| + s``, both below twice the null threshold). V is
+    orthogonal to N_R (the method projects it out), so by Weyl's inequality
+    joining the two changes no value by more than ``|A N_R|_2``.
+    """
+    if known is None:
+        sig, Vr, P = rayleigh_ritz(A, V)
+        return sig, Vr, P, np.zeros(sig.shape[0], dtype=bool)
+    NR, NL, s = known
+    d = NR.shape[1]
+    s2, V2, P2 = rayleigh_ritz(A, V) if V.shape[1] else (np.zeros(0), V, V)
+    sig = np.concatenate([s, s2])
+    order = np.argsort(sig, kind="stable")
+    mask = np.concatenate([np.ones(d, dtype=bool), np.zeros(s2.shape[0], dtype=bool)])
+    # the result blocks are written once, in order (near failure each is 360 MB)
+    Vr = np.empty((V.shape[0], sig.shape[0]), order="F")
+    P = np.empty_like(Vr)
+    for j, i in enumerate(order):
+        Vr[:, j] = NR[:, i] if i < d else V2[:, i - d]
+        P[:, j] = NL[:, i] if i < d else P2[:, i - d]
+    return sig[order], Vr, P, mask[order]
+
+
+def _residual_norms(AX: np.ndarray, Y: np.ndarray, sig: np.ndarray) -> np.ndarray:
+    """``|AX_i - sigma_i Y_i|`` column by column, in slices (no n x k temporaries)."""
+    out = np.empty(AX.shape[1])
+    for j0 in range(0, AX.shape[1], 16):
+        j1 = min(j0 + 16, AX.shape[1])
+        out[j0:j1] = np.linalg.norm(AX[:, j0:j1] - Y[:, j0:j1] * sig[j0:j1], axis=0)
+    return out
+
+
 def _triplets(A, solver, nsv: int, n: int, knobs: Knobs, smax: float, want_left: bool, opts, method):
     """Steps 3-4 and the residual check B1 on the method's subspaces: (sig, V, U, residuals, grown)."""
     nev = min(int(nsv), n)
     grown = False
     while True:
         V = solver.right(nev)
-        sig, Vr, P = rayleigh_ritz(A, V)
+        known = solver.null_bases()
+        sig, Vr, P, is_known = _ritz(A, V, known)
+        del known, V
         null_dim = null_count(sig, smax, knobs.null_rtol)
         if null_dim < sig.shape[0] or nev >= n:
             break
         nev = min(2 * nev, n)  # every returned value is null: the null space may be larger
         grown = True
     k = max(min(int(nsv), sig.shape[0]), min(null_dim + 1, sig.shape[0]))
-    sig, Vr, P = sig[:k], Vr[:, :k], P[:, :k]
+    sig, Vr, P, is_known = sig[:k], Vr[:, :k], P[:, :k], is_known[:k]
     if sig.shape[0] < min(int(nsv), n):
         raise SpectrumError(f"{method}: only {sig.shape[0]} of {nsv} singular triplets were obtained "
                             + HINT.format(p=opts.prefix))
+    symmetric = solver.symmetric if solver.symmetric is not None else is_symmetric(A, smax)
     U = None
     if want_left:
-        U = P.copy()
-        small = np.flatnonzero(sig < SMALL_RTOL * smax)
+        U = P
+        small = np.flatnonzero((sig < SMALL_RTOL * smax) & ~is_known)
         if small.size:
-            _pair_left(A, solver, sig, Vr, U, small, _is_symmetric(A, smax), method)
+            _pair_left(A, solver, sig, Vr, U, small, symmetric, method)
         order = np.argsort(sig, kind="stable")
-        sig, Vr, U = sig[order], Vr[:, order], U[:, order]
-        r1 = np.linalg.norm(apply(A, Vr) - U * sig, axis=0)
-        r2 = np.linalg.norm(apply(A, U, transpose=True) - Vr * sig, axis=0)
+        if (order != np.arange(order.size)).any():
+            sig, Vr, U = sig[order], Vr[:, order], U[:, order]
+        r1 = _residual_norms(apply(A, Vr), U, sig)
+        r2 = _residual_norms(apply(A, U, transpose=True), Vr, sig)
     else:
         AV = apply(A, Vr)
         r1 = np.linalg.norm(apply(A, AV, transpose=True) - Vr * sig ** 2, axis=0) / smax

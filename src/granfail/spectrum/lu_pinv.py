@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..petsc import ProjectedOperator, apply, gather, mat_solve, mumps_lu, orthonormal, random_block, rayleigh_ritz
+from ..petsc import (ProjectedOperator, apply, gather, is_symmetric, mat_solve, mumps_lu, orthonormal, random_block,
+                     range_basis, rayleigh_ritz)
+from .block_krylov import largest_eigenpairs
 from .krylov import configure_and_solve
-from .result import SpectrumError, SubspaceMethod
+from .result import SpectrumError, SubspaceMethod, knob
 
 
 def _PETSc():
@@ -50,8 +52,16 @@ class LuPinv(SubspaceMethod):
         super().__init__(A, opts, knobs, smax, timer)
         self.n = A.getSize()[0]
         self.comm = A.getComm().tompi4py()
-        self.V = self.U = None
+        self.U = None
+        self.null = None
         self.pinv_solves = None
+        self.symmetric = is_symmetric(A, smax)
+        # step 4 on a symmetric A: block Krylov (one MatMatSolve per step); the defaults are discussed
+        # in the class docstring
+        self.knobs_block = {"on": knob(opts, "pinv_block", True), "size": knob(opts, "pinv_block_size", 16),
+                            "tol": knob(opts, "pinv_block_tol", 1e-8), "max_it": knob(opts, "pinv_block_max_it", 40)}
+        if self.knobs_block["size"] < 1 or self.knobs_block["max_it"] < 1 or not self.knobs_block["tol"] > 0:
+            raise SpectrumError(f"lu_pinv: -{opts.prefix}pinv_block_size and _max_it must be >= 1, _tol > 0")
         self.ksp, self.F = mumps_lu(A, opts.prefix + "pinv_", knobs.mumps_null_rtol, opts)
         with timer("lu"):
             self.ksp.setUp()
@@ -91,19 +101,77 @@ class LuPinv(SubspaceMethod):
                 f"inverse of the matrix (|A G A x - A x| / |A x| = {err:.1e}); its null-pivot count is wrong. Use "
                 f"the default method cross_sinvert, or change -{self.opts.prefix}mumps_null_rtol")
 
-    def _null_spaces(self):
-        """Step 3: orthonormal right and left null bases from the two projectors."""
+    def _null_basis(self, transpose: bool, seed: int):
+        """Step 3 for one side: (orthonormal basis of null(A) or null(A^T), the norms |A q| of its columns).
+
+        ``B = G A X - X`` spans the null space (``A B = A G A X - A X = 0``) and
+        rounding. ``I - G A`` is an oblique projector, so B's null directions
+        can differ in size by orders of magnitude: none is judged by its size
+        in B. :func:`~granfail.petsc.range_basis` (Gram matrix, two BLAS-3
+        passes, no tall SVD) gives a basis Q of the directions above
+        :data:`~granfail.petsc.GRAM_RTOL` and the few remaining directions R;
+        if ``|A Q|_F < cut`` every unit vector of span(Q) has ``|A q| < cut``
+        (else the thin SVD of A Q keeps those below the cut). R (a handful of
+        columns: the 4 surplus ones and any small null direction) is
+        orthonormalised by its own SVD and its null directions are those of a
+        Rayleigh-Ritz step with A below the cut (joining them to Q changes no
+        value by more than ``|A Q|_2``, Weyl). Blocks are freed as soon as they
+        are used (each is n x (d + 4) doubles, 360 MB at N = 65536 near failure).
+        """
         A, n, cut = self.A, self.n, self.knobs.null_rtol * self.smax
+        X = random_block(n, self.null_dim_mumps + 4, seed)
+        B = self._solve_block(apply(A, X, transpose=transpose), transpose=transpose)
+        B -= X
+        del X
+        with self.timer("null_orthonormalise"):
+            Q, R = range_basis(B)
+        del B
+        s = np.linalg.norm(apply(A, Q, transpose=transpose), axis=0)
+        if not np.sqrt(np.sum(s ** 2)) < cut:
+            with self.timer("null_rayleigh_ritz"):
+                s, Q, _ = rayleigh_ritz(A, Q, transpose=transpose)
+                Q, s = Q[:, s < cut], s[s < cut]
+        R -= Q @ (Q.T @ R)
+        sR, QR, _ = rayleigh_ritz(A, R, transpose=transpose)
+        return np.hstack([Q, QR[:, sR < cut]]), np.concatenate([s, sR[sR < cut]])
+
+    def _null_spaces(self):
+        """Step 3: orthonormal right and left null bases (one basis when A is symmetric)."""
         with self.timer("null_spaces"):
-            p = self.null_dim_mumps + 4
-            X = random_block(n, p, 11)
-            NR = orthonormal(X - self._solve_block(apply(A, X)))
-            Y = random_block(n, p, 13)
-            NL = orthonormal(Y - self._solve_block(apply(A, Y, transpose=True), transpose=True))
-            # keep the directions the projectors really produced (the rest is rounding)
-            sR, WR, _ = rayleigh_ritz(A, NR)
-            sL, WL, _ = rayleigh_ritz(A, NL, transpose=True)
-            return WR[:, sR < cut], WL[:, sL < cut]
+            NR, sR = self._null_basis(False, 11)
+            NL = NR if self.symmetric else self._null_basis(True, 13)[0]
+        return NR, NL, sR
+
+    def _largest_of_pinv_block(self, NR, want, need):
+        """Step 4 for a symmetric A: block Krylov (:mod:`~granfail.spectrum.block_krylov`) on
+        ``A^+ = P G P``, ``P = I - N_R N_R^T``; returns (right, left) vectors of A (``u = sign(lambda) v``)."""
+        knobs, opts = self.knobs_block, self.opts
+
+        def op(X):
+            X = X - NR @ (NR.T @ X)
+            Y = self._solve_block(X)
+            Y -= NR @ (NR.T @ Y)
+            return Y
+
+        with self.timer("block_krylov"):
+            b = max(knobs["size"], want)
+            X0 = random_block(self.n, b, 17)
+            res = largest_eigenpairs(op, X0 - NR @ (NR.T @ X0), want, knobs["tol"], knobs["max_it"], need)
+        self.its += res.steps
+        self.pinv_solves = res.products + want
+        if res.converged < need:
+            p = opts.prefix
+            raise SpectrumError(
+                f"lu_pinv: block Krylov on the pseudo-inverse: {res.converged} of {need} eigenpairs converged "
+                f"in {res.steps} steps of block size {b} (see -{p}pinv_block_max_it, -{p}pinv_block_size, "
+                f"-{p}pinv_block_tol; -{p}pinv_block false for Lanczos)")
+        # one more application of A^+ to the Ritz vectors: a Krylov residual r (|r| <= tol |theta|) may
+        # point along A's large singular values, where it costs up to tol sigma_max in A's residual
+        # (measured: tol 1e-8 gave 1.4e-8 sigma_max at N = 16384); A^+ scales such a component by
+        # sigma_i / sigma_j, which leaves ~tol sigma_i
+        with self.timer("block_krylov"):
+            Va = orthonormal(op(res.vectors))
+        return Va, Va * np.sign(res.values[:Va.shape[1]])
 
     def _largest_of_pinv(self, NR, NL, want):
         """Step 4: (right, left) vectors of A for the ``want`` largest triplets of A^+."""
@@ -145,12 +213,24 @@ class LuPinv(SubspaceMethod):
 
     def right(self, nev):
         self._check_generalised_inverse()
-        NR, NL = self._null_spaces()
+        NR, NL, sR = self._null_spaces()
+        self.null = (NR, NL, sR)
         want = min(max(1, nev - NR.shape[1]) + 2, self.n - NR.shape[1])
-        Va, Ua = self._largest_of_pinv(NR, NL, want)
-        self.V = np.hstack([NR, Va])
-        self.U = np.hstack([NL, Ua])
-        return self.V
+        if self.symmetric and self.knobs_block["on"]:
+            # the two beyond the request are a guard for the driver's Rayleigh-Ritz step; only the
+            # requested ones must converge
+            Va, Ua = self._largest_of_pinv_block(NR, want, max(1, min(nev - NR.shape[1], want)))
+        else:
+            Va, Ua = self._largest_of_pinv(NR, NL, want)
+        # the null bases go to the driver through null_bases() (not copied into this block: near
+        # failure each is 360 MB)
+        self.U = Ua
+        return Va
+
+    def null_bases(self):
+        # handed over, not kept: the driver builds the result from them and nothing else holds them
+        null, self.null = self.null, None
+        return null
 
     def left(self, nev):
         return self.U

@@ -209,6 +209,13 @@ class SubspaceMethod:
     give one. ``its`` counts the outer iterations, ``null_dim_mumps`` is the
     null-pivot count of a factorisation of A when the method makes one, and
     ``details()`` what else goes into :attr:`SpectrumResult.details`.
+    ``symmetric`` is whether A == A^T, when the method found out (else None).
+    ``null_bases()``, after each ``right``: None, or ``(N_R, N_L, s)``,
+    orthonormal bases of the two null spaces whose columns satisfy
+    ``|A n_i| = s_i`` below the null threshold (checked by the method), handed
+    over once; then ``right`` and ``left`` return only the other columns
+    (orthogonal to N_R, N_L) and the driver runs its Rayleigh-Ritz step on
+    those only, which near failure (d = 244, N = 65536) saves the tall SVDs.
     Construct, use, then ``destroy()`` (the PETSc objects it holds).
     """
 
@@ -216,6 +223,10 @@ class SubspaceMethod:
         self.A, self.opts, self.knobs, self.smax, self.timer = A, opts, knobs, smax, timer
         self.its = 0
         self.null_dim_mumps: int | None = None
+        self.symmetric: bool | None = None
+
+    def null_bases(self):
+        return None
 
     def right(self, nev: int) -> np.ndarray:
         raise NotImplementedError
