@@ -122,7 +122,9 @@ def one_lu(A, reps):
                 times.append(time.perf_counter() - t0)
             entries = int(F.getMumpsInfog(29))
             entries = -entries * 1e6 if entries < 0 else entries
+            # RINFOG(3): the flops of the elimination, the yardstick for the solver's dense work
             info = {"factor_mb": entries * 8 / 2 ** 20, "mumps_mb": float(F.getMumpsInfog(22)),
+                    "lu_gflop": float(F.getMumpsRinfog(3)) / 1e9,
                     "null_pivots": int(F.getMumpsInfog(28)), "lu_extra_rss_mb": mem.extra_mb}
         finally:
             ksp.destroy()

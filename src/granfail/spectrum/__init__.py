@@ -16,10 +16,14 @@ is a generalised inverse of A (``A G A = A``, checked on a random vector;
 false when MUMPS miscounted, and then the method raises). The null spaces
 are the ranges of the projectors ``I - G A`` and ``I - G^T A^T`` applied to
 random blocks wider than the nullity, so a repeated zero is never partly
-missed; the smallest nonzero triplets are the largest of
-``A^+ = P_row G P_col`` (thick-restart Lanczos, two triangular solves per
-step). Costs one LU plus ~4 solves per wanted triplet; nonsymmetric A costs
-the same as symmetric.
+missed (one multi-right-hand-side solve per side, the bases by Gram
+matrices, no tall SVD); the smallest nonzero triplets are the largest of
+``A^+ = P_row G P_col``: for a nonsymmetric A thick-restart Lanczos (two
+single solves per step), for a symmetric A block Krylov on the symmetric
+A^+ (:mod:`~granfail.spectrum.block_krylov`, one block solve per step,
+which shares each pass over the factors among the block's columns). The
+null bases go to the driver as verified (``null_bases``), so its
+Rayleigh-Ritz step runs on the other vectors only.
 
 ``cross_sinvert`` (independent of MUMPS's pivot count)
 ------------------------------------------------------
@@ -196,7 +200,9 @@ default) and raises when the method found fewer null values; the robust
 methods do not depend on that count. ``cyclic_sinvert``, with
 residuals up to 5e-10 sigma_max there, above the null threshold, counts 8
 (allowed by B4; ``lu_pinv`` and ``cross_sinvert`` count 12). Options of lu_pinv's Lanczos: ``-granfail_svd_pinv_svd_*``, of its
-factorisation ``-granfail_svd_pinv_mat_mumps_*``.
+factorisation ``-granfail_svd_pinv_mat_mumps_*``, of its block Krylov
+(symmetric A) ``-granfail_svd_pinv_block_size``, ``..._block_tol``,
+``..._block_max_it`` and ``-granfail_svd_pinv_block false`` (Lanczos instead).
 
 Layout of the package (every module below ~400 lines):
 
@@ -205,6 +211,8 @@ Layout of the package (every module below ~400 lines):
                     and the package-level knobs (``Knobs``);
 ``krylov``          Krylov-Schur with shift-and-invert and the deflation steps
                     2, 2b, 2c (shared by ``cross_sinvert`` and ``cyclic_sinvert``);
+``block_krylov``    block Lanczos (full orthogonalisation) on an operator applied
+                    to whole blocks (``lu_pinv`` on a symmetric A);
 ``cross_sinvert``, ``cyclic_sinvert``, ``lu_pinv``, ``slepc_svd``
                     one class per method (explicit state; constructed, asked
                     for subspaces, destroyed by the driver);

@@ -32,14 +32,30 @@ class LuPinv(SubspaceMethod):
        generalised inverse, which fails when MUMPS missed a null pivot; then
        the method raises (the default method does not depend on MUMPS's count).
     3. ``N_R = range((I - G A) X)``, ``N_L = range((I - G^T A^T) Y)`` for
-       random blocks X, Y (these are oblique projectors onto the null spaces,
-       so a block wider than the nullity captures all of it, with no Krylov
-       multiplicity problem).
-    4. The largest singular triplets of ``A^+ = P_row G P_col`` (SLEPc
-       thick-restart Lanczos on a :class:`granfail.petsc.ProjectedOperator`,
-       options under ``<prefix>pinv_``) are ``1/sigma`` of the smallest nonzero
-       ones of A; the right vectors of A^+ are the left ones of A and vice
-       versa. For any G with ``A G A = A``, ``A^+ = (A^+ A) G (A A^+)``, and
+       random blocks X, Y of d + 4 columns (these are oblique projectors onto
+       the null spaces, so a block wider than the nullity captures all of it,
+       with no Krylov multiplicity problem); one block solve per side, the
+       bases by Gram matrices (:meth:`_null_basis`), N_L = N_R when A is
+       symmetric. They go to the driver as verified null bases
+       (:meth:`null_bases`).
+    4. The largest singular triplets of ``A^+ = P_row G P_col`` are ``1/sigma``
+       of the smallest nonzero ones of A; the right vectors of A^+ are the left
+       ones of A and vice versa. Nonsymmetric A: SLEPc thick-restart Lanczos on
+       a :class:`granfail.petsc.ProjectedOperator` (options
+       ``<prefix>pinv_svd_*``; two single solves per step). Symmetric A:
+       ``A^+`` is symmetric and its eigenvectors are A's singular vectors, so
+       :func:`~granfail.spectrum.block_krylov.largest_eigenpairs` runs on it,
+       one multi-right-hand-side solve per step (``<prefix>pinv_block_size``,
+       default 12 or the number of values wanted if more; ``_tol`` 1e-8
+       relative to the eigenvalue of A^+; ``_max_it`` 40 steps, which bounds
+       the basis at 41 blocks; ``<prefix>pinv_block false`` for Lanczos
+       instead), then one more application of A^+ to the Ritz vectors. Only
+       the requested values must converge; the two extra are a guard for
+       the Rayleigh-Ritz step. Measured at N = 65536 (prepared): 10-11
+       steps, residuals 1e-11 sigma_max after the last application (tol
+       1e-8 without it gave 1.4e-8 sigma_max at N = 16384, tol 1e-6 with it
+       1.7e-9), where Lanczos took 302 single solves.
+       For any G with ``A G A = A``, ``A^+ = (A^+ A) G (A A^+)``, and
        ``A^+ A``, ``A A^+`` are the orthogonal projectors
        ``P_row = I - N_R N_R^T``, ``P_col = I - N_L N_L^T``. G inverts MUMPS's
        factorisation of A with the d null pivots fixed, a rank-d
@@ -56,9 +72,8 @@ class LuPinv(SubspaceMethod):
         self.null = None
         self.pinv_solves = None
         self.symmetric = is_symmetric(A, smax)
-        # step 4 on a symmetric A: block Krylov (one MatMatSolve per step); the defaults are discussed
-        # in the class docstring
-        self.knobs_block = {"on": knob(opts, "pinv_block", True), "size": knob(opts, "pinv_block_size", 16),
+        # step 4 on a symmetric A: block Krylov (one MatMatSolve per step), defaults in the docstring
+        self.knobs_block = {"on": knob(opts, "pinv_block", True), "size": knob(opts, "pinv_block_size", 12),
                             "tol": knob(opts, "pinv_block_tol", 1e-8), "max_it": knob(opts, "pinv_block_max_it", 40)}
         if self.knobs_block["size"] < 1 or self.knobs_block["max_it"] < 1 or not self.knobs_block["tol"] > 0:
             raise SpectrumError(f"lu_pinv: -{opts.prefix}pinv_block_size and _max_it must be >= 1, _tol > 0")
