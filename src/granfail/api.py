@@ -14,6 +14,7 @@ from .recording import RunFileError, RunLock, RunWriter, assemble, segments_dir,
 from .runfile import RunFile, resolve_run_path, run_summary
 from .config import loading_protocol_from_dict
 from .trigger.analysis import TriggerOptions, TriggerReport, analyse_run
+from .trigger.group import collective
 
 __all__ = ["Scene", "RunOutcome", "run_to_folder", "resume_run", "trigger_run", "check_memory", "SUMMARY_NAME",
            "TRIGGER_NAME", "TriggerOptions", "TriggerReport"]
@@ -62,14 +63,22 @@ def _finish(writer: RunWriter, run_path: str, t_wall: float) -> dict:
     return summary
 
 
-def trigger_run(path: str, options: TriggerOptions | None = None, progress=None, comm=None) -> TriggerReport:
+def trigger_run(path: str, options: TriggerOptions | None = None, progress=None, comm=None) -> TriggerReport | None:
     """The trigger analysis (:func:`granfail.trigger.analysis.analyse_run`) of
     the finished run at ``path`` (its folder or run.h5), written next to it:
     the full report as trigger.json, its summary keys merged into
     summary.json (both atomically). A solve that fails (a RuntimeError of
     the spectrum or pseudoinverse) is recorded as ``trigger_mechanism =
     "unclassified"`` with the error as the reason, not raised: the run stays
-    usable and the others of an ensemble go on."""
+    usable and the others of an ensemble go on.
+
+    ``comm`` as for analyse_run: on a communicator of several ranks the call
+    is collective, its rank 0 alone reads and writes the files and returns
+    the report, the other ranks join its solves and return None."""
+    return collective(comm, lambda handle: _trigger_run(path, options, progress, handle))
+
+
+def _trigger_run(path, options, progress, comm) -> TriggerReport:
     run_path = resolve_run_path(path)
     folder = os.path.dirname(os.path.abspath(run_path))
     options = TriggerOptions() if options is None else options

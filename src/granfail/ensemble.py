@@ -1,7 +1,7 @@
 """``granfail ensemble``: one run per seed, serially or on every rank of ``mpirun``.
 
     granfail ensemble --n N --seeds A-B[,C-D,...] --out DIR [--config FILE] [--set SECTION.KEY=VALUE]
-                      [--overwrite] [--quiet] [--json PATH|-]
+                      [--ranks-per-run R] [--overwrite] [--quiet] [--json PATH|-]
     mpirun -n P granfail ensemble ...
 
 Each seed S runs (prepare, load until failure, then the trigger analysis when
@@ -26,6 +26,15 @@ that raises leaves ``error.json`` (the one-line message and the traceback) in
 its folder and the other seeds go on; a rerun tries it again. The exit status
 is 0 when every seed is done, 1 when any failed or is missing, 128 + signal
 after SIGTERM/Ctrl-C (each running seed writes its checkpoint first).
+
+With ``--ranks-per-run R`` (P a multiple of R) the ranks form groups of R
+consecutive ranks, and each group works on one seed at a time
+(:mod:`granfail.groups`): its first rank claims the seed, runs the DEM and
+writes every file, while the others sleep; in the trigger analysis the
+probes' stiffness matrices and SLEPc/MUMPS solves are distributed over the
+group (:mod:`granfail.trigger.group`). With R = 1 (the default) every rank
+is a group of its own and solves alone, as a serial run does. Progress
+lines come from rank 0 alone.
 
 A rerun into DIR with another configuration (``--n``, ``--config`` values,
 ``--set``) is refused unless ``--overwrite``, which removes the earlier
@@ -213,31 +222,23 @@ def _accepts(fn, name: str) -> bool:
     return name in inspect.signature(fn).parameters
 
 
-def _petsc_on_own_rank(comm) -> None:
-    """Under MPI each seed belongs to one rank: PETSc (used by the trigger
-    analysis) must then run on that rank alone, not on COMM_WORLD."""
-    if comm is None or "petsc4py.PETSc" in sys.modules:
-        return
-    import importlib
-    from mpi4py import MPI
-    from . import _petsc  # sets PETSC_DIR/SLEPC_DIR
-    import petsc4py
-    petsc4py.init(["granfail"], comm=MPI.COMM_SELF)
-    importlib.import_module("petsc4py.PETSc")
-    _petsc.init(["granfail"])  # adopts the running PETSc (and starts SLEPc on it)
-
-
-def _trigger(folder: str, summary: dict) -> dict:
+def _trigger(folder: str, summary: dict, probes=None, options=None) -> dict:
     """Add the trigger analysis to the run's summary when the installed
     granfail has ``granfail.api.trigger_run`` (it rewrites summary.json). It
-    runs on this process alone, with the same solvers as a serial run, so
-    that the ranks of an MPI ensemble agree with a serial one."""
+    runs on this process, with the same solvers as a serial run, so that the
+    ranks of an MPI ensemble agree with a serial one; with ``probes`` (a
+    :class:`granfail.trigger.group.ProbeGroup`) the probes' PETSc/SLEPc
+    solves are shared with the other ranks of this process's group.
+    ``options``: the analysis' TriggerOptions (None: the defaults)."""
     from . import api
     from .api import SUMMARY_NAME
     trigger_run = getattr(api, "trigger_run", None)
     if trigger_run is None or "trigger_mechanism" in summary:
         return summary
-    trigger_run(folder)
+    kw = {} if options is None else {"options": options}
+    if probes is not None:
+        kw["comm"] = probes
+    trigger_run(folder, **kw)
     return _read_json(os.path.join(folder, SUMMARY_NAME)) or summary
 
 
@@ -250,8 +251,10 @@ def _record_error(folder: str, seed: int, rank: int, exc: BaseException) -> str:
     return line
 
 
-def process_seed(cfg: EnsembleConfig, out: str, seed: int, rank: int = 0, interrupt=None) -> SeedResult:
-    """Claim one seed and bring it to done (or record why not)."""
+def process_seed(cfg: EnsembleConfig, out: str, seed: int, rank: int = 0, interrupt=None,
+                 probes=None, trigger_options=None) -> SeedResult:
+    """Claim one seed and bring it to done (or record why not); ``probes``
+    and ``trigger_options`` as for :func:`_trigger`."""
     from .protocols import Interrupted
     from .recording import RunLock, RunLockedError
     folder = seed_folder(out, seed)
@@ -268,7 +271,7 @@ def process_seed(cfg: EnsembleConfig, out: str, seed: int, rank: int = 0, interr
         if os.path.exists(err):
             os.unlink(err)  # tried again now
         try:
-            summary = _trigger(folder, _dem(cfg, seed, folder, interrupt))
+            summary = _trigger(folder, _dem(cfg, seed, folder, interrupt), probes, trigger_options)
         except Interrupted as e:
             return SeedResult(seed, "interrupted", rank, time.perf_counter() - t0, str(e))
         except Exception as e:  # one seed's failure must not stop the others
@@ -440,15 +443,16 @@ def check_ranks_per_run(ranks_per_run, size: int) -> int:
 
 
 def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, comm=None, interrupt=None,
-                 quiet: bool = True, ranks_per_run: int = 1) -> EnsembleReport:
+                 quiet: bool = True, ranks_per_run: int = 1, trigger_options=None) -> EnsembleReport:
     """Bring every seed of ``seeds`` to done in ``out`` (see the module doc).
     ``comm``: an mpi4py communicator whose ranks share the work (None: this
     process alone). ``ranks_per_run``: the size of the groups of consecutive
-    ranks that work on one seed together. Every rank returns the same report."""
+    ranks that work on one seed together. ``trigger_options``: the
+    TriggerOptions of every seed's analysis (None: the defaults). Every rank
+    returns the same report."""
+    from . import groups
     rank, size = (comm.Get_rank(), comm.Get_size()) if comm is not None else (0, 1)
     check_ranks_per_run(ranks_per_run, size)
-    if ranks_per_run > 1:
-        raise EnsembleError(f"--ranks-per-run {ranks_per_run}: groups of ranks are not implemented yet")
     rep = EnsembleReport(out=out, config=cfg, seeds=list(seeds), ranks=size, ranks_per_run=ranks_per_run,
                          started=_now())
     error = None
@@ -458,23 +462,31 @@ def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, 
         except EnsembleError as e:
             error = str(e)
     if comm is not None:
+        groups.polite_barrier(comm)  # the others sleep while rank 0 prepares the folder
         error = comm.bcast(error, root=0)
     if error is not None:
         raise EnsembleError(error)
-    _petsc_on_own_rank(comm)
+    group = groups.split(comm, ranks_per_run) if comm is not None else None
+    if group is not None:
+        groups.start_petsc(group)
     progress = _Progress(rep, quiet) if rank == 0 else None
     mine: list[SeedResult] = []
-    for seed in rep.seeds:
-        if interrupt is not None and interrupt():
-            break
-        r = process_seed(cfg, out, seed, rank, interrupt)
-        mine.append(r)
-        if progress is not None:
-            progress(r)
-        if r.status == "interrupted":
-            break
+    if ranks_per_run > 1 and group.Get_rank() != 0:
+        groups.help_leader(group)
+    else:
+        with groups.leader_probes(group, ranks_per_run) as probes:
+            for seed in rep.seeds:
+                if interrupt is not None and interrupt():
+                    break
+                r = process_seed(cfg, out, seed, rank, interrupt, probes, trigger_options)
+                mine.append(r)
+                if progress is not None:
+                    progress(r)
+                if r.status == "interrupted":
+                    break
     signal_seen = getattr(interrupt, "signal", None) if interrupt is not None and interrupt() else None
     if comm is not None:  # every rank has finished its seeds once this returns
+        groups.polite_barrier(comm)  # the first to finish sleep until the last is done
         gathered = comm.gather((mine, signal_seen), root=0)
         if rank == 0:
             mine = [r for rs, _ in gathered for r in rs]
@@ -487,6 +499,7 @@ def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, 
         from .jsonio import write_json_atomic
         write_json_atomic(os.path.join(out, ENSEMBLE_FILE), rep.to_dict())
     if comm is not None:
+        groups.polite_barrier(comm)
         rep = comm.bcast(rep, root=0)
     return rep
 
@@ -516,7 +529,8 @@ def register(subparsers) -> None:
 def _print_report(rep: EnsembleReport) -> None:
     failed = ", ".join(f"{f['seed']} ({f['error']})" for f in rep.failed)
     lines = [f"granfail ensemble: {len(rep.done)} done, {len(rep.failed)} failed, {len(rep.missing)} missing "
-             f"of {len(rep.seeds)} seeds in {rep.out} ({rep.ranks} process{'es' if rep.ranks > 1 else ''})"]
+             f"of {len(rep.seeds)} seeds in {rep.out} ({rep.ranks} process{'es' if rep.ranks > 1 else ''}"
+             f"{f', {rep.ranks_per_run} per seed' if rep.ranks_per_run > 1 else ''})"]
     if rep.failed:
         lines.append(f"  failed: {failed}")
     if rep.missing:

@@ -23,7 +23,9 @@ Pipeline (Secs. IV-V; every threshold is a field of :class:`TriggerOptions`):
 6. **Circuits** (Table III) of the network just before the trigger.
 
 Times in the report are loading times (``t - t_start``) unless named
-otherwise.
+otherwise. On a communicator of several ranks everything but the probes'
+PETSc/SLEPc solves runs on its rank 0, the replay included (:mod:`.group`
+says why).
 """
 from __future__ import annotations
 
@@ -45,6 +47,8 @@ from .classify import ClassifyCriterion, LaterChange, classify
 from .energy import best_fit, total_fit
 from .localisation import Localisation, localise
 from .onset import OnsetCriterion, find_onset, failure_crossings, trigger_events
+from ..groups import mpi_comm
+from .group import ProbeGroup, collective
 from .probe import DENSE_LIMIT, Probe, overlap_with, probe_state
 from .replay import Replay
 
@@ -215,6 +219,8 @@ class TriggerReport:
     budget: dict = field(default_factory=dict, repr=False)
     wall_time: float = 0.0
     replay_steps: int = 0
+    solver_ranks: int = 1   # ranks of the communicator of the probes' PETSc/SLEPc solves
+    group_probes: int = 0   # probes solved on a group of several ranks (the others on rank 0 alone)
     state_before: object = field(default=None, repr=False)   # States for figures (not in to_dict)
     state_during: object = field(default=None, repr=False)
 
@@ -264,6 +270,7 @@ class TriggerReport:
             return None if p is None else {k: getattr(p, k) for k in ("ok", "why") + Probe.SCALARS}
         d = {"status": self.status, **self.summary(), "t_failure": self.t_failure,
              "max_overlap": self.max_overlap, "replay_steps": self.replay_steps,
+             "solver_ranks": self.solver_ranks, "group_probes": self.group_probes,
              "onset": self.onset, "fits": self.fits,
              "changes": [asdict(c) for c in self.changes],
              "probes": {"before": probe(self.before), "after": probe(self.after),
@@ -298,14 +305,18 @@ def _log_rate(t, e, t0, t1) -> float:
 class _Analysis:
     """One run's analysis; the steps of the module docstring as methods."""
 
-    def __init__(self, rf: RunFile, opts: TriggerOptions, comm=None, progress=None):
+    def __init__(self, rf: RunFile, opts: TriggerOptions, comm=None, progress=None, group: ProbeGroup | None = None):
         self.rf, self.o, self.comm, self.progress = rf, opts, comm, progress or (lambda msg: None)
+        self.group = group
         self.params = rf.params
         self.proto = loading_protocol_from_dict(rf.meta.get("loading", {}))
         self.t_start = rf.t_start
         self.dt = self.params.time_step
 
     def probe(self, state, spectrum=False) -> Probe:
+        if self.group is not None:
+            return self.group.probe(state, self.params, self.proto, self.t_start, spectrum=spectrum,
+                                    dense_limit=self.o.dense_limit)
         return probe_state(state, self.params, self.proto, self.t_start, spectrum=spectrum,
                            dense_limit=self.o.dense_limit, comm=self.comm)
 
@@ -532,14 +543,34 @@ def _rattlers(net):
     return find_rattlers(net.n, net.i, net.j, net.wall_grain)
 
 
-def analyse_run(path, options: TriggerOptions = TriggerOptions(), comm=None, progress=None) -> TriggerReport:
+def analyse_run(path, options: TriggerOptions = TriggerOptions(), comm=None,
+                progress=None) -> TriggerReport | None:
     """The trigger analysis (module docstring) of the finished run at ``path``
     (a run folder or its run.h5). ``progress``, if given, receives short
-    messages as the steps start."""
+    messages as the steps start.
+
+    ``comm``: where the probes' PETSc/SLEPc solves run. None or one rank:
+    this process does everything. A communicator of several ranks: the call
+    is collective on it; its rank 0 reads the run, replays and classifies,
+    and returns the report, the other ranks join rank 0's solves
+    (:mod:`.group`) and return None. A :class:`~.group.ProbeGroup`: this is
+    rank 0 of a group whose other ranks are already in
+    :func:`~.group.serve` (an ensemble keeps them there across seeds)."""
+    return collective(comm, lambda handle: _analyse(path, options, handle, progress))
+
+
+def _analyse(path, options, handle, progress) -> TriggerReport:
+    group = handle if isinstance(handle, ProbeGroup) else None
+    comm = None if group is not None else handle
     t0 = _time.perf_counter()
     with RunFile(str(path)) as rf:
         if not rf.finished:
             raise ValueError(f"{path}: the run is not finished (granfail resume continues it)")
-        rep = _Analysis(rf, options, comm=comm, progress=progress).run()
+        shared = group.shared if group is not None else 0
+        rep = _Analysis(rf, options, comm=comm, progress=progress, group=group).run()
     rep.wall_time = _time.perf_counter() - t0
+    if group is not None:
+        rep.solver_ranks, rep.group_probes = group.comm.Get_size(), group.shared - shared
+    elif comm is not None:
+        rep.solver_ranks = mpi_comm(comm).Get_size()
     return rep

@@ -43,7 +43,7 @@ from ..protocols import LoadingProtocol
 from ..scene import State
 from ..stiffness import NoContactsError, Stiffness, assemble, assemble_coo, dof_map, hyperstaticity
 
-__all__ = ["Probe", "probe_state", "DENSE_LIMIT", "load_rate_at", "overlap_with", "full_velocity"]
+__all__ = ["Probe", "probe_state", "uses_solvers", "DENSE_LIMIT", "load_rate_at", "overlap_with", "full_velocity"]
 
 #: DOFs up to which a probe uses LAPACK instead of PETSc/SLEPc
 DENSE_LIMIT = 1200
@@ -142,9 +142,28 @@ def _dense_spectrum(k_csr, net, dofs, null_rtol):
     return res, modes
 
 
+def _unanalysable(dofs) -> str:
+    """Why a state has nothing to analyse ("" when it has)."""
+    if dofs.n_contacts == 0 or dofs.n_grains == 0:
+        return "no force-bearing contact"
+    if not (dofs.wall_slot[[2, 3]] >= 0).all():
+        return "a loaded wall (bottom or top) has no contact"
+    return ""
+
+
+def uses_solvers(state: State, dense_limit: int = DENSE_LIMIT) -> bool:
+    """Whether :func:`probe_state` of ``state`` takes the PETSc/SLEPc path
+    (the only one with collective calls on its ``comm``) rather than LAPACK
+    or an early return."""
+    dofs = dof_map(contact_network(state))
+    return not _unanalysable(dofs) and dofs.size > dense_limit
+
+
 def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_start: float,
                 spectrum: bool = False, dense_limit: int = DENSE_LIMIT, comm=None) -> Probe:
-    """Measure ``state`` (see the module docstring); never modifies it."""
+    """Measure ``state`` (see the module docstring); never modifies it.
+    ``comm``: the communicator of the PETSc path's matrices and solves
+    (None: this process alone); every rank of it calls with the same state."""
     from ..spectrum import NULL_RTOL
     t = float(state.time - t_start)
     pr = Probe(time=t, step=int(state.step), ekin=state.kinetic_energy())
@@ -156,11 +175,9 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
     pr.sliding_fraction = pr.n_sliding / pr.n_contacts if pr.n_contacts else math.nan
     pr.n_rattlers = dofs.n_rattlers
     pr.n_dofs = dofs.size
-    if dofs.n_contacts == 0 or dofs.n_grains == 0:
-        pr.ok, pr.why = False, "no force-bearing contact"
-        return pr
-    if not (dofs.wall_slot[[2, 3]] >= 0).all():
-        pr.ok, pr.why = False, "a loaded wall (bottom or top) has no contact"
+    why = _unanalysable(dofs)
+    if why:
+        pr.ok, pr.why = False, why
         return pr
     law = params.contact
     # the measures and v_th use the full rate (they scale with it); the load
