@@ -27,7 +27,7 @@ import numpy as np
 
 __all__ = ["gather", "apply", "orthonormal", "range_basis", "rayleigh_ritz", "random_block", "project_out",
            "ProjectedOperator", "mumps_lu", "mumps_null_pivot_detection", "mat_solve", "is_symmetric",
-           "GRAM_RTOL"]
+           "fmatmul", "GRAM_RTOL"]
 
 
 def _PETSc():

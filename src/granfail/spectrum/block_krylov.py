@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..petsc import orthonormal
+from ..petsc import fmatmul, orthonormal
 
 
 @dataclass
@@ -87,10 +87,10 @@ def largest_eigenpairs(op, X0: np.ndarray, want: int, tol: float, max_steps: int
         Bn = basis[:, near]
         C = np.zeros((m, W.shape[1]))
         C[near] = Bn.T @ W
-        W -= Bn @ C[near]
+        W -= fmatmul(Bn, C[near])
         B = basis[:, :m]
         C2 = B.T @ W
-        W -= B @ C2
+        W -= fmatmul(B, C2)
         H[:m, last] = C + C2
         Qn = orthonormal(W)
         Rn = Qn.T @ W
@@ -114,5 +114,5 @@ def largest_eigenpairs(op, X0: np.ndarray, want: int, tol: float, max_steps: int
         starts.append(m)
         m += Qn.shape[1]
     k = min(want, m)
-    return BlockKrylovResult(values=theta[:k], vectors=basis[:, :m] @ Y[:, :k], residuals=res[:k], steps=steps,
+    return BlockKrylovResult(values=theta[:k], vectors=fmatmul(basis[:, :m], Y[:, :k]), residuals=res[:k], steps=steps,
                              products=products, converged=converged)

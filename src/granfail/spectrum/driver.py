@@ -216,12 +216,19 @@ def _ritz(A, V, known):
     return sig[order], Vr, P, mask[order]
 
 
-def _residual_norms(AX: np.ndarray, Y: np.ndarray, sig: np.ndarray) -> np.ndarray:
-    """``|AX_i - sigma_i Y_i|`` column by column, in slices (no n x k temporaries)."""
-    out = np.empty(AX.shape[1])
-    for j0 in range(0, AX.shape[1], 16):
-        j1 = min(j0 + 16, AX.shape[1])
-        out[j0:j1] = np.linalg.norm(AX[:, j0:j1] - Y[:, j0:j1] * sig[j0:j1], axis=0)
+def _residual_norms(A, X: np.ndarray, Y: np.ndarray, sig: np.ndarray, transpose: bool = False) -> np.ndarray:
+    """``|A X_i - sigma_i Y_i|`` (or with A^T), 32 columns at a time: near failure X has 245 columns
+    of 188653 rows, and whole-block products would hold three more such blocks at the peak."""
+    PETSc = _PETSc()
+    At = A.transpose(PETSc.Mat()) if transpose else None
+    out = np.empty(X.shape[1])
+    try:
+        for j0 in range(0, X.shape[1], 32):
+            j1 = min(j0 + 32, X.shape[1])
+            out[j0:j1] = np.linalg.norm(apply(A if At is None else At, X[:, j0:j1]) - Y[:, j0:j1] * sig[j0:j1], axis=0)
+    finally:
+        if At is not None:
+            At.destroy()
     return out
 
 
@@ -254,8 +261,8 @@ def _triplets(A, solver, nsv: int, n: int, knobs: Knobs, smax: float, want_left:
         order = np.argsort(sig, kind="stable")
         if (order != np.arange(order.size)).any():
             sig, Vr, U = sig[order], Vr[:, order], U[:, order]
-        r1 = _residual_norms(apply(A, Vr), U, sig)
-        r2 = _residual_norms(apply(A, U, transpose=True), Vr, sig)
+        r1 = _residual_norms(A, Vr, U, sig)
+        r2 = _residual_norms(A, U, Vr, sig, transpose=True)
     else:
         AV = apply(A, Vr)
         r1 = np.linalg.norm(apply(A, AV, transpose=True) - Vr * sig ** 2, axis=0) / smax

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..petsc import (ProjectedOperator, apply, gather, is_symmetric, mat_solve, mumps_lu, orthonormal, random_block,
-                     range_basis, rayleigh_ritz)
+from ..petsc import (ProjectedOperator, apply, fmatmul, gather, is_symmetric, mat_solve, mumps_lu, orthonormal,
+                     random_block, range_basis, rayleigh_ritz)
 from .block_krylov import largest_eigenpairs
 from .krylov import configure_and_solve
 from .result import SpectrumError, SubspaceMethod, knob
@@ -134,10 +134,10 @@ class LuPinv(SubspaceMethod):
         are used (each is n x (d + 4) doubles, 360 MB at N = 65536 near failure).
         """
         A, n, cut = self.A, self.n, self.knobs.null_rtol * self.smax
-        X = random_block(n, self.null_dim_mumps + 4, seed)
-        B = self._solve_block(apply(A, X, transpose=transpose), transpose=transpose)
-        B -= X
-        del X
+        p = self.null_dim_mumps + 4
+        # X is made again for the subtraction rather than kept through the solve (one block less)
+        B = self._solve_block(apply(A, random_block(n, p, seed), transpose=transpose), transpose=transpose)
+        B -= random_block(n, p, seed)
         with self.timer("null_orthonormalise"):
             Q, R = range_basis(B)
         del B
@@ -163,9 +163,8 @@ class LuPinv(SubspaceMethod):
         knobs, opts = self.knobs_block, self.opts
 
         def op(X):
-            X = X - NR @ (NR.T @ X)
-            Y = self._solve_block(X)
-            Y -= NR @ (NR.T @ Y)
+            Y = self._solve_block(X - fmatmul(NR, NR.T @ X))
+            Y -= fmatmul(NR, NR.T @ Y)
             return Y
 
         with self.timer("block_krylov"):
