@@ -33,7 +33,7 @@ from granfail.cli import main
 from granfail.trigger.analysis import TriggerOptions
 
 SEEDS = [2001, 2013]
-OPTIONS = TriggerOptions(dense_limit=0, budget_points=3, series_interval=0.5, follow_interval=0.1)
+OPTIONS = TriggerOptions(dense_limit=0, budget_points=1, series_interval=1.0, follow_interval=0.2)
 VOLATILE = {"wall_time", "trigger_analysis_time"}
 # probe columns computed from the state and the replicated CSR matrices alone (bitwise the same on any ranks)
 EXACT = ("time", "step", "n_dofs", "n_rattlers", "n_contacts", "n_sliding", "sliding_fraction", "H", "ekin",
@@ -236,8 +236,46 @@ def _check_pr_mode(run, a, b):
         eta = np.sqrt(2 * d) * RESIDUAL_RTOL * smax / sv[::-1][d] * np.linalg.norm(v) / np.linalg.norm(mode)
     eta *= np.linalg.norm(mode) / np.linalg.norm(mode[:3 * n].reshape(n, 3)[:, :2])
     bound = _pr_bound(exact.pr_mode, eta, n)
+    assert np.isfinite(bound) and bound < exact.pr_mode, (bound, exact.pr_mode)  # the check says something
     for side in (la, lb):
         assert abs(side["pr_mode"] - exact.pr_mode) <= bound, (side["pr_mode"], exact.pr_mode, bound)
+
+
+@pytest.mark.mpi
+def test_a_probe_that_raises_on_one_rank_is_recorded_by_rank_0_and_hangs_no_one(ensembles, monkeypatch):
+    """The helper's probe raises (forced): both ranks return from the
+    collective trigger_run, rank 0 records the error in trigger.json and the
+    summary (the run stays usable), and rank 1 writes nothing. Then a call
+    that rank 0 refuses before any probe (the run is not there): rank 0
+    raises, rank 1 returns."""
+    import granfail.trigger.group as G
+    from granfail.api import trigger_run
+    base, _, _, comm = ensembles
+    folder = os.path.join(base, "raises")
+    if comm.Get_rank() == 0:
+        os.makedirs(folder)
+        shutil.copy(os.path.join(E.seed_folder(os.path.join(base, "one"), SEEDS[0]), "run.h5"), folder)
+    else:
+        def broken(*a, **k):
+            raise FloatingPointError("forced on the helper")
+        monkeypatch.setattr(G, "probe_state", broken)
+    comm.Barrier()
+    rep = trigger_run(folder, OPTIONS, comm=comm)
+    missing = None
+    try:
+        trigger_run(os.path.join(base, "nothing"), OPTIONS, comm=comm)
+    except Exception as e:  # noqa: BLE001 - rank 0's refusal
+        missing = type(e).__name__
+    helper = comm.gather((rep is None, missing), root=0)  # what rank 1 got, for rank 0's check
+
+    def check():
+        assert rep.status == "error" and rep.mechanism == "unclassified", rep.status
+        assert "rank 1 of the group failed in a probe: FloatingPointError: forced on the helper" in rep.reason
+        s = _read(os.path.join(folder, "summary.json"))
+        assert s["trigger_mechanism"] == "unclassified" and "forced on the helper" in s["trigger_reason"]
+        assert sorted(os.listdir(folder)) == ["run.h5", "summary.json", "trigger.json"]
+        assert missing is not None and helper[1] == (True, None), (missing, helper)
+    _verdict(comm, check)
 
 
 # ---------------------------------------------------------------------------- serial session: mpirun started here

@@ -14,14 +14,16 @@ same collective calls in it.
 Rank 0 keeps a :class:`ProbeGroup` (a context manager) and probes through
 it; the other ranks sit in :func:`serve` until it is closed. A probe small
 enough for LAPACK (:func:`~.probe.uses_solvers` is False) is done on rank
-0 alone, without a message: it has no collective call. A sparse probe
-ends with the ranks agreeing on its outcome (one allgather), so that an
-exception on any rank is raised on rank 0 (a RuntimeError naming the rank,
-which :func:`granfail.api.trigger_run` records as the analysis' error) and
-never leaves the others waiting in a collective call. (An exception that
-some ranks raise and others do not, inside a solve, cannot be caught this
-way; the solvers raise alike on every rank because their checks use
-replicated data.)
+0 alone, without a message: it has no collective call. In a sparse probe
+the ranks agree twice (:class:`_Agreements`): just before the solves, so
+that a failure in the local work before them (on any rank, even on one
+alone) makes every rank skip them instead of leaving the others waiting
+in a collective call, and after the probe. An exception on any rank is
+raised on rank 0 (a RuntimeError naming the rank, which
+:func:`granfail.api.trigger_run` records as the analysis' error). (An
+exception that some ranks raise and others do not inside a solve cannot be
+caught this way; the solvers raise alike on every rank because their
+checks use replicated data.)
 """
 from __future__ import annotations
 
@@ -37,6 +39,61 @@ TAG = 7201
 def _one_line(exc: BaseException) -> str:
     text = str(exc).splitlines()[0] if str(exc) else ""
     return f"{type(exc).__name__}: {text}".rstrip(": ")
+
+
+class _PeerFailed(Exception):
+    """Another rank failed before the solves: this one skips them."""
+
+
+class _Agreements:
+    """The two allgathers of one sparse probe, made by every rank exactly
+    once each, in order, whatever fails where: A just before the first
+    collective call (:func:`~.probe.probe_state`'s ``before_solves``), B
+    after the probe. A failure before the solves (local work: the network,
+    the hyperstaticity, the velocities) is reported in A and every rank
+    skips the solves, so a rank never enters a collective call that another
+    rank will not reach; one in the solves is reported in B."""
+
+    def __init__(self, comm):
+        self.comm = comm
+        self.first = None  # (rank, one-line error) of the first failure seen elsewhere
+        self.a_done = False
+
+    def gather(self, mine) -> None:
+        for r, m in enumerate(self.comm.allgather(mine)):
+            if m is not None and r != self.comm.Get_rank() and self.first is None:
+                self.first = (r, m)
+
+    def before_solves(self) -> None:
+        self.a_done = True
+        self.gather(None)
+        if self.first is not None:
+            raise _PeerFailed()
+
+
+def _probe_together(comm, state, kw) -> Probe:
+    """One sparse probe on every rank of ``comm`` (rank 0 and its helpers
+    alike); raises this rank's exception, else the first other rank's as a
+    RuntimeError naming it."""
+    agree = _Agreements(comm)
+    err, pr, told = None, None, False
+    try:
+        pr = probe_state(state, comm=comm, before_solves=agree.before_solves, **kw)
+    except _PeerFailed:
+        pass
+    except Exception as e:  # reported to the others below, then raised
+        err = e
+    if not agree.a_done:  # this rank failed before the solves: A says so
+        agree.a_done = True
+        agree.gather(None if err is None else _one_line(err))
+        told = err is not None
+    agree.gather(None if err is None or told else _one_line(err))  # B
+    if err is not None:
+        raise err
+    if agree.first is not None:
+        r, m = agree.first
+        raise RuntimeError(f"rank {r} of the group failed in a probe: {m}")
+    return pr
 
 
 class ProbeGroup:
@@ -55,17 +112,7 @@ class ProbeGroup:
         if self.comm.Get_size() == 1 or not uses_solvers(state, dense_limit):
             return probe_state(state, **kw)
         send_to_helpers(self.comm, ("probe", state, kw), TAG)
-        err, pr = None, None
-        try:
-            pr = probe_state(state, comm=self.comm, **kw)
-        except Exception as e:  # raised after the others know, below
-            err = e
-        errors = self.comm.allgather(None if err is None else _one_line(err))
-        if err is not None:
-            raise err
-        bad = [(r, m) for r, m in enumerate(errors) if m is not None]
-        if bad:
-            raise RuntimeError(f"rank {bad[0][0]} of the group failed in a probe: {bad[0][1]}")
+        pr = _probe_together(self.comm, state, kw)
         self.shared += 1
         return pr
 
@@ -93,12 +140,10 @@ def serve(comm, poll: float = POLL) -> int:
         if msg[0] == "stop":
             return done
         _, state, kw = msg
-        err = None
         try:
-            probe_state(state, comm=comm, **kw)  # rank 0 keeps the result
-        except Exception as e:  # reported to rank 0 through the agreement
-            err = _one_line(e)
-        comm.allgather(err)
+            _probe_together(comm, state, kw)  # rank 0 keeps the result
+        except Exception:  # noqa: BLE001 - rank 0 has been told, through the agreements, and reports it
+            pass
         done += 1
 
 

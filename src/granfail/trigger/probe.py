@@ -160,10 +160,13 @@ def uses_solvers(state: State, dense_limit: int = DENSE_LIMIT) -> bool:
 
 
 def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_start: float,
-                spectrum: bool = False, dense_limit: int = DENSE_LIMIT, comm=None) -> Probe:
+                spectrum: bool = False, dense_limit: int = DENSE_LIMIT, comm=None,
+                before_solves=None) -> Probe:
     """Measure ``state`` (see the module docstring); never modifies it.
     ``comm``: the communicator of the PETSc path's matrices and solves
-    (None: this process alone); every rank of it calls with the same state."""
+    (None: this process alone); every rank of it calls with the same state.
+    ``before_solves``, if given, is called just before the first collective
+    call (the ranks agree there that none failed in the local work before)."""
     from ..spectrum import NULL_RTOL
     t = float(state.time - t_start)
     pr = Probe(time=t, step=int(state.step), ekin=state.kinetic_energy())
@@ -199,6 +202,8 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
         res, modes = _dense_spectrum(k, net, dofs, NULL_RTOL)
         vth = np.linalg.pinv(k.toarray(), rcond=NULL_RTOL) @ fdot
     else:
+        if before_solves is not None:
+            before_solves()
         try:
             stf = assemble(net, law, comm=comm)
         except NoContactsError as e:  # pragma: no cover - excluded above

@@ -1,0 +1,163 @@
+"""Benchmark: groups of ranks (``granfail ensemble --ranks-per-run``) and the ensemble's throughput.
+
+    .venv/bin/python scaling/bench_ranks_per_run.py probe [--n 16384] [--kind near_failure] [--repeat 3]
+    timeout 3600 mpirun -n 2 .venv/bin/python scaling/bench_ranks_per_run.py probe [...]
+    .venv/bin/python scaling/bench_ranks_per_run.py ensemble [--n 64] [--seeds 4] [--t-max 100] [--repeat 3]
+
+``probe``: the unit of the trigger analysis of a large packing, one probe
+with its spectrum (:func:`granfail.trigger.probe.probe_state`: k and k_geo
+assembled, the smallest singular triplets, the bordered pseudoinverse, the
+stability measures) of a cached benchmark packing
+(:func:`granfail.packings.benchmark_packing`), on one rank, or under
+``mpirun -n P`` on a group of P ranks exactly as the analysis does it
+(:class:`granfail.trigger.group.ProbeGroup`: rank 0 sends the state, the
+others join the solves). A trigger analysis is about a hundred such probes
+(Table IV's, the follow-ups, the series and the budget), so its time scales
+with this one. The null counts, sigma_min and the v_th forms are kept, to
+compare the ranks.
+
+``ensemble``: the throughput (seeds per hour) of ``granfail ensemble`` on one
+process and under ``mpirun -n 2`` (one rank per seed), on short seeds that
+stop at ``--t-max`` (no failure, so no trigger analysis: the DEM alone).
+
+Each repeat's wall time, the median, the CPU time of the processes, and the
+load average before and after (the machine may be shared) go to
+scaling/results/ranks_per_run.json (``--json`` elsewhere), merged with what
+the file holds: the key is ``probe_<P>ranks`` or ``ensemble`` (plus ``--tag``),
+with the OMPI_MCA_* variables of the probe runs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+DEFAULT_JSON = HERE / "results" / "ranks_per_run.json"
+
+
+def _merge(path: Path, key: str, value: dict) -> None:
+    old = json.loads(path.read_text()) if path.exists() else {}
+    old[key] = value
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(old, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def _load() -> list:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def bench_probe(args) -> None:
+    from mpi4py import MPI
+    from granfail import _petsc
+    from granfail.packings import benchmark_packing
+    from granfail.protocols import LoadingProtocol
+    from granfail.trigger.group import ProbeGroup, serve
+    from granfail.trigger.probe import probe_state
+    world = MPI.COMM_WORLD
+    rank, size = world.Get_rank(), world.Get_size()
+    _petsc.init()  # on every rank: PETSc's start is collective
+    if rank != 0:
+        serve(world)
+        return
+    state, params, rec = benchmark_packing(args.n, args.seed, args.kind, cache_dir=HERE / "cache")
+    proto = LoadingProtocol()
+    t_start = float(state.time) - float(rec.get("loading_time", 0.0))
+    times, cpu, load_before = [], [], _load()
+    group = ProbeGroup(world) if size > 1 else None
+    try:
+        for _ in range(args.repeat):
+            t0, c0 = time.perf_counter(), time.process_time()
+            if group is None:
+                pr = probe_state(state, params, proto, t_start, spectrum=True)
+            else:
+                pr = group.probe(state, params, proto, t_start, spectrum=True)
+            times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+            print(f"probe N = {args.n} on {size} rank(s): {times[-1]:.1f} s", file=sys.stderr, flush=True)
+    finally:
+        if group is not None:
+            group.close()
+    out = {"n": args.n, "kind": args.kind, "seed": args.seed, "dofs": pr.n_dofs, "ranks": size,
+           "times_s": times, "median_s": statistics.median(times), "rank0_cpu_s": cpu,
+           "null_total": pr.null_total, "null_nontrivial": pr.null_nontrivial, "sigma_min": pr.sigma_min,
+           "vthkvth_over_vthvth": pr.vthkvth_over_vthvth, "vkv_over_vv": pr.vkv_over_vv,
+           "load_before": load_before, "load_after": _load(), "host_cpus": os.cpu_count(),
+           "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"), "when": time.strftime("%Y-%m-%d %H:%M")}
+    out["ompi_mca"] = {k: v for k, v in os.environ.items() if k.startswith("OMPI_MCA_")}
+    _merge(Path(args.json), f"probe_{size}ranks{args.tag}", out)
+
+
+def _ensemble_once(ranks: int, args, base: str) -> tuple[float, float]:
+    out = os.path.join(base, f"r{ranks}")
+    shutil.rmtree(out, ignore_errors=True)
+    cmd = [sys.executable, "-m", "granfail", "ensemble", "--n", str(args.n), "--seeds", f"0-{args.seeds - 1}",
+           "--out", out, "--set", f"loading.t_max={args.t_max}", "--quiet"]
+    if ranks > 1:
+        cmd = ["mpirun", "-n", str(ranks)] + cmd
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, env=env, cwd=ROOT, timeout=3600)
+    wall = time.perf_counter() - t0
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
+
+
+def bench_ensemble(args) -> None:
+    base = tempfile.mkdtemp(prefix="bench_rpr_")
+    res = {"n": args.n, "seeds": args.seeds, "t_max": args.t_max, "load_before": _load(),
+           "host_cpus": os.cpu_count(), "when": time.strftime("%Y-%m-%d %H:%M")}
+    try:
+        for ranks in (1, 2):
+            walls, cpus = [], []
+            for _ in range(args.repeat):
+                w, c = _ensemble_once(ranks, args, base)
+                walls.append(w)
+                cpus.append(c)
+                print(f"ensemble N = {args.n}, {args.seeds} seeds on {ranks} rank(s): {w:.1f} s", file=sys.stderr,
+                      flush=True)
+            med = statistics.median(walls)
+            res[f"{ranks}ranks"] = {"walls_s": walls, "median_s": med, "cpu_s": cpus,
+                                    "seeds_per_hour": 3600 * args.seeds / med}
+    finally:
+        shutil.rmtree(base, ignore_errors=True)
+    res["speedup"] = res["1ranks"]["median_s"] / res["2ranks"]["median_s"]
+    res["load_after"] = _load()
+    _merge(Path(args.json), f"ensemble{args.tag}", res)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="what", required=True)
+    a = sub.add_parser("probe", help="one probe of a cached packing, on 1 rank or a group of mpirun's ranks")
+    a.add_argument("--n", type=int, default=16384)
+    a.add_argument("--kind", default="near_failure")
+    a.add_argument("--seed", type=int, default=1)
+    a.add_argument("--repeat", type=int, default=3)
+    b = sub.add_parser("ensemble", help="granfail ensemble on 1 process and on mpirun -n 2")
+    b.add_argument("--n", type=int, default=64)
+    b.add_argument("--seeds", type=int, default=4)
+    b.add_argument("--t-max", type=float, default=100.0)
+    b.add_argument("--repeat", type=int, default=3)
+    for q in (a, b):
+        q.add_argument("--json", default=str(DEFAULT_JSON), metavar="PATH")
+        q.add_argument("--tag", default="", help="appended to the result's key (e.g. _yield for a run with "
+                                                 "OMPI_MCA_mpi_yield_when_idle=1)")
+    args = p.parse_args(argv)
+    (bench_probe if args.what == "probe" else bench_ensemble)(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
