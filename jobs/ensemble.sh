@@ -12,6 +12,9 @@ N=$1; FIRST=$2; LAST=$3; P=${4:-$(nproc)}
 shift $(( $# >= 4 ? 4 : 3 ))
 OUT=${OUT:-runs/ensemble-n$N}
 ./setup.sh
+# one BLAS thread per rank: with P ranks on P cores, OpenBLAS's own threads oversubscribe the cores and
+# spin (a 400 x 400 SVD measured 14x slower with 2 threads per rank on a loaded 2-core machine)
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1}
 cmd=(.venv/bin/python -m granfail ensemble --n "$N" --seeds "$FIRST-$LAST" --out "$OUT" "$@")
 if [ "$P" -gt 1 ]; then
   [ "$(id -u)" -ne 0 ] || export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1

@@ -28,6 +28,9 @@ PY=.venv/bin/python
 # the file is checked (and its out resolved) before any rank starts
 plan=$("$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"} --dry-run --json -) || exit $?
 OUT=$("$PY" -c 'import json, sys; print(json.loads(sys.argv[1])["out"])' "$plan")
+# one BLAS thread per rank: with P ranks on P cores, OpenBLAS's own threads oversubscribe the cores and
+# spin (a 400 x 400 SVD measured 14x slower with 2 threads per rank on a loaded 2-core machine)
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1}
 cmd=("$PY" -m granfail study "$STUDY" ${args[@]+"${args[@]}"})
 if [ "$P" -gt 1 ]; then
   [ "$(id -u)" -ne 0 ] || export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
