@@ -45,8 +45,11 @@ from ..stiffness import NoContactsError, Stiffness, assemble, assemble_coo, dof_
 
 __all__ = ["Probe", "probe_state", "uses_solvers", "DENSE_LIMIT", "load_rate_at", "overlap_with", "full_velocity"]
 
-#: DOFs up to which a probe uses LAPACK instead of PETSc/SLEPc
-DENSE_LIMIT = 1200
+#: DOFs up to which a probe uses LAPACK instead of PETSc/SLEPc. A dense probe
+#: costs several O(n^3) SVDs (k, its pseudoinverse, the equilibrium matrix);
+#: measured on one core, dense and sparse probes cost the same near 200 DOFs
+#: (N = 64) and the dense one 4x more at 370 (N = 128)
+DENSE_LIMIT = 200
 
 
 @dataclass
