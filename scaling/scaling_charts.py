@@ -1,0 +1,437 @@
+"""The trigger statistics against N: Table II and IV extended, kinds of status
+change, R_trigger, t_trigger, beta, localisation and cost per seed, with the
+cluster sizing table derived from the measured costs.
+
+Reads only summary.json files (``granfail table``'s reader): the committed
+ensembles under scaling/results/ensembles/n<N>/ by default, or any folders
+given. Nothing is recomputed, so a re-analysed or extended ensemble is
+charted again in seconds.
+
+    .venv/bin/python scaling/scaling_charts.py [FOLDER ...] [--import STUDY_DIR] [--out scaling/results]
+                                               [--json PATH|-]
+
+Writes to --out: scaling_tables.md and .json, and the charts
+scaling_mechanisms.png, scaling_null_modes.png, scaling_kinds.png,
+scaling_trigger.png, scaling_localisation.png, scaling_cost.png.
+
+Error bars: fractions carry the 68.27 % Wilson score interval of
+``granfail table``; means carry the standard error (sd / sqrt(n)). Costs
+are the per-seed wall times that each run recorded (``wall_time``: the
+preparation and the loading; ``trigger_analysis_time``: replay, probes and
+spectra) on the machine that ran them, fitted by a power law c N^a over the
+N with at least three seeds (least squares in log-log on the medians).
+"""
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import sys
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+RESULTS = os.path.join(HERE, "results")
+ENSEMBLES = os.path.join(RESULTS, "ensembles")
+
+#: N of the cluster sizing table
+SIZING_N = (16384, 65536, 262144, 1048576)
+
+
+def _stat(values) -> dict:
+    """mean, sd, standard error and count of the finite values."""
+    xs = [float(v) for v in values if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)]
+    if not xs:
+        return {"n": 0, "mean": None, "sd": None, "sem": None, "median": None}
+    sd = statistics.stdev(xs) if len(xs) > 1 else None
+    return {"n": len(xs), "mean": statistics.fmean(xs), "sd": sd,
+            "sem": sd / math.sqrt(len(xs)) if sd is not None else None, "median": statistics.median(xs)}
+
+
+def _loc(s: dict, key: str):
+    loc = s.get("localisation")
+    return loc.get(key) if isinstance(loc, dict) else None
+
+
+def power_fit(ns, ys) -> dict | None:
+    """c N^a through (N, y) by least squares on log y; None with fewer than two points."""
+    pts = [(n, y) for n, y in zip(ns, ys) if y is not None and y > 0]
+    if len(pts) < 2:
+        return None
+    x = np.log([p[0] for p in pts])
+    y = np.log([p[1] for p in pts])
+    a, b = np.polyfit(x, y, 1)
+    return {"exponent": float(a), "prefactor": float(math.exp(b)), "points": len(pts),
+            "n_range": [int(min(p[0] for p in pts)), int(max(p[0] for p in pts))]}
+
+
+def gather(folders) -> dict:
+    """Everything the charts and tables need, by N (JSON-ready)."""
+    from granfail.table import collect, tabulate
+    rep = tabulate(folders)
+    summaries, _ = collect(folders)
+    by_n: dict[int, list] = {}
+    for s in summaries:
+        by_n.setdefault(s["n"], []).append(s)
+    groups = []
+    for g in rep.groups:
+        ss = by_n[g.n]
+        row = {"n": g.n, "seeds": len(ss), "failures": g.failures, "analysed": g.analysed,
+               "mechanisms": {r.name: {"count": r.count, "total": r.total, "fraction": r.fraction, "low": r.low,
+                                       "high": r.high, "paper_count": r.paper_count, "paper_total": r.paper_total}
+                              for r in g.mechanisms},
+               "kinds": {r.name: {"count": r.count, "total": r.total, "fraction": r.fraction, "low": r.low,
+                                  "high": r.high} for r in g.kinds},
+               "null_modes": {r.name: {"mean": r.mean, "sd": r.sd, "used": r.used, "paper": r.paper_mean}
+                              for r in g.null_modes}}
+        for key in ("R_trigger", "t_trigger", "beta_total_fit", "beta_best_fit", "beta_theory", "H_initial"):
+            row[key] = _stat(s.get(key) for s in ss)
+        # N PR: the number of grains taking part (see granfail.trigger.localisation)
+        row["grains_in_motion"] = _stat((_loc(s, "pr_motion") or math.nan) * s["n"] for s in ss)
+        row["grains_in_mode"] = _stat((_loc(s, "pr_mode") or math.nan) * s["n"] for s in ss)
+        row["pr_motion"] = _stat(_loc(s, "pr_motion") for s in ss)
+        row["pr_mode"] = _stat(_loc(s, "pr_mode") for s in ss)
+        row["wall_distance_rel"] = _stat(_loc(s, "wall_distance_rel") for s in ss)
+        row["wall_distance"] = _stat(_loc(s, "wall_distance") for s in ss)
+        row["cost_dem"] = _stat(s.get("wall_time") for s in ss)
+        row["cost_analysis"] = _stat(s.get("trigger_analysis_time") for s in ss)
+        row["steps"] = _stat(s.get("steps") for s in ss)
+        row["dem_us_per_grain_step"] = _stat(
+            1e6 * s["wall_time"] / (s["n"] * s["steps"]) for s in ss
+            if isinstance(s.get("wall_time"), (int, float)) and s.get("steps"))
+        groups.append(row)
+    fit_groups = [g for g in groups if g["seeds"] >= 3]
+    fits = {k: power_fit([g["n"] for g in fit_groups], [g[k]["median"] for g in fit_groups])
+            for k in ("cost_dem", "cost_analysis", "steps")}
+    return {"folders": list(folders), "groups": groups, "fits": fits, "sizing": sizing(groups, fits)}
+
+
+def sizing(groups: list, fits: dict) -> list:
+    """Time and memory per seed at the N of SIZING_N, from the measured laws.
+
+    The DEM runs on one rank: its time is the measured cost per grain-step
+    (the median over the largest measured N) times N times the steps to
+    failure (their measured median; the loading time to failure does not
+    grow with N because the rate is proportional to the box, Eq. 6). The
+    analysis time follows its fitted power law. Memory: a state is about
+    200 bytes per grain (positions, velocities, contacts), a run keeps a
+    few tens of snapshots; the analysis's sparse LU of k holds about the
+    factors measured by the SVD benchmark (scaling/results/svd.json),
+    extrapolated as N log N.
+    """
+    if not groups:
+        return []
+    big = max(groups, key=lambda g: g["n"])
+    us = big["dem_us_per_grain_step"]["median"]
+    steps = statistics.median([g["steps"]["median"] for g in groups if g["steps"]["median"]])
+    factor_mb, factor_n = _svd_factor_mb()
+    rows = []
+    for n in SIZING_N:
+        row = {"n": n, "dem_hours": None, "analysis_hours": None, "factor_mb": None,
+               "steps": steps, "us_per_grain_step": us}
+        if us:
+            row["dem_hours"] = us * 1e-6 * n * steps / 3600
+        fa = fits.get("cost_analysis")
+        if fa:
+            row["analysis_hours"] = fa["prefactor"] * n ** fa["exponent"] / 3600
+        if factor_mb:
+            row["factor_mb"] = factor_mb * (n * math.log(n)) / (factor_n * math.log(factor_n))
+        row["state_mb"] = 200 * n / 2**20
+        rows.append(row)
+    return rows
+
+
+def _svd_factor_mb() -> tuple[float | None, int]:
+    import json
+    try:
+        with open(os.path.join(RESULTS, "svd.json")) as fh:
+            cases = json.load(fh)["cases"]
+    except (OSError, ValueError, KeyError):
+        return None, 1
+    best = max((c for c in cases if c.get("factor_mb")), key=lambda c: c["n"], default=None)
+    return (best["factor_mb"], best["n"]) if best else (None, 1)
+
+
+# ------------------------------------------------------------------------------------------ charts
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _fraction_panel(ax, groups, key, names, title, paper=True):
+    ns = [g["n"] for g in groups]
+    for k, name in enumerate(names):
+        f = [g[key].get(name, {}).get("fraction") for g in groups]
+        lo = [g[key].get(name, {}).get("low") for g in groups]
+        hi = [g[key].get(name, {}).get("high") for g in groups]
+        pts = [(n * 1.04 ** (k - 1), y, y - a, b - y) for n, y, a, b in zip(ns, f, lo, hi) if y is not None]
+        if not pts:
+            continue
+        x, y, el, eh = map(np.array, zip(*pts))
+        line = ax.errorbar(x, y, yerr=[el, eh], marker="o", capsize=3, label=name)
+        if paper:
+            pp = [(g["n"], g[key][name]["paper_count"] / g[key][name]["paper_total"]) for g in groups
+                  if g[key].get(name, {}).get("paper_count") is not None]
+            if pp:
+                ax.plot(*zip(*pp), ls="none", marker="s", mfc="none", ms=9, color=line[0].get_color())
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("N")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+
+
+def chart_mechanisms(data, path):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    _fraction_panel(ax, data["groups"], "mechanisms", ("ambushed", "null_mode", "instability", "unclassified"),
+                    "Trigger mechanism (Table II extended); squares: paper")
+    ax.set_ylabel("fraction of packings (68 % Wilson interval)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def chart_kinds(data, path):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    names = sorted({k for g in data["groups"] for k, v in g["kinds"].items() if v["count"]})
+    _fraction_panel(ax, data["groups"], "kinds", names, "Kind of status change at the trigger", paper=False)
+    ax.set_ylabel("fraction of packings")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _mean_panel(ax, groups, key, label, shift=1.0, **kw):
+    pts = [(g["n"] * shift, g[key]["mean"], g[key]["sem"] or 0.0) for g in groups if g[key]["mean"] is not None]
+    if pts:
+        x, y, e = zip(*pts)
+        ax.errorbar(x, y, yerr=e, marker="o", capsize=3, label=label, **kw)
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("N")
+
+
+def chart_null_modes(data, path):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for k, when in enumerate(("before", "at", "during")):
+        pts = [(g["n"] * 1.04 ** (k - 1), g["null_modes"][when]["mean"],
+                (g["null_modes"][when]["sd"] or 0.0) / math.sqrt(max(1, g["null_modes"][when]["used"])))
+               for g in data["groups"] if g["null_modes"][when]["mean"] is not None]
+        if pts:
+            x, y, e = zip(*pts)
+            line = ax.errorbar(x, y, yerr=e, marker="o", capsize=3, label=f"{when} (t_trigger {'-+'[k > 1]} 0.2)"
+                               if when != "at" else "at t_trigger")
+            pp = [(g["n"], g["null_modes"][when]["paper"]) for g in data["groups"]
+                  if g["null_modes"][when]["paper"] is not None]
+            if pp:
+                ax.plot(*zip(*pp), ls="none", marker="s", mfc="none", ms=9, color=line[0].get_color())
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("N")
+    ax.set_ylabel("nontrivial null modes per packing (+- s.e.)")
+    ax.set_title("Table IV extended; squares: paper")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def chart_trigger(data, path):
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    g = data["groups"]
+    _mean_panel(axes[0], g, "R_trigger", "R_trigger")
+    axes[0].set_ylabel("R_trigger = (f - f0)/f0 (+- s.e.)")
+    _mean_panel(axes[1], g, "t_trigger", "t_trigger")
+    axes[1].set_ylabel("t_trigger (loading time, +- s.e.)")
+    _mean_panel(axes[2], g, "beta_total_fit", "observed (total fit)")
+    _mean_panel(axes[2], g, "beta_theory", "Eq. 28", shift=1.05)
+    _mean_panel(axes[2], g, "beta_best_fit", "best fit", shift=0.95)
+    axes[2].set_yscale("log")
+    axes[2].set_ylabel("beta of E_kin ~ exp(beta t) (+- s.e.)")
+    axes[2].legend(fontsize=8)
+    paper16 = {"R_trigger": 1.08, "t_trigger": 734}
+    for ax, key in zip(axes[:2], ("R_trigger", "t_trigger")):
+        ax.plot([16], [paper16[key]], "s", mfc="none", ms=9, color="k", label="paper, N = 16")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def chart_localisation(data, path):
+    plt = _plt()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    g = [x for x in data["groups"] if x["grains_in_motion"]["n"]]
+    _mean_panel(a, g, "grains_in_motion", "motion 0.2 after the trigger")
+    _mean_panel(a, g, "grains_in_mode", "triggering mode", shift=1.05)
+    if g:
+        ns = np.array([x["n"] for x in g], float)
+        a.plot(ns, ns, "k:", lw=1, label="N (every grain)")
+    a.set_yscale("log")
+    a.set_ylabel("grains taking part, N x participation ratio")
+    a.legend(fontsize=8)
+    _mean_panel(b, g, "wall_distance_rel", "trigger contact")
+    b.axhline(0.5, color="k", ls=":", lw=1)
+    b.set_ylabel("distance to the nearest wall / half box side")
+    b.set_ylim(-0.02, 1.02)
+    b.set_title("0.5: the mean of a point placed uniformly at random")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def chart_cost(data, path):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    g = data["groups"]
+    for key, label in (("cost_dem", "DEM (preparation + loading)"), ("cost_analysis", "trigger analysis")):
+        pts = [(x["n"], x[key]["median"]) for x in g if x[key]["median"]]
+        if not pts:
+            continue
+        line, = ax.plot(*zip(*pts), "o-", label=label)
+        f = data["fits"].get(key)
+        if f:
+            ns = np.array([pts[0][0], pts[-1][0]], float)
+            ax.plot(ns, f["prefactor"] * ns ** f["exponent"], "--", color=line.get_color(),
+                    label=f"fit ~ N^{f['exponent']:.2f}")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("N")
+    ax.set_ylabel("wall time per seed, median (s)")
+    ax.set_title("Cost per seed (as run: see the tables for the load)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------ tables
+
+def _fr(c: dict | None) -> str:
+    if not c or c.get("fraction") is None:
+        return "-"
+    return f"{c['count']}/{c['total']} ({c['low']:.2f}-{c['high']:.2f})"
+
+
+def _ms(s: dict, digits: int = 2) -> str:
+    if s["mean"] is None:
+        return "-"
+    sem = "" if s["sem"] is None else f" +- {s['sem']:.{digits}g}"
+    return f"{s['mean']:.{digits}g}{sem} ({s['n']})"
+
+
+def markdown(data: dict) -> str:
+    g = data["groups"]
+    head = "| N | " + " | ".join(str(x["n"]) for x in g) + " |\n|---|" + "---|" * len(g)
+    out = ["# Trigger statistics against N", "",
+           "Generated by `scaling/scaling_charts.py` from the summary.json files under "
+           + ", ".join(f"`{os.path.relpath(f, os.path.dirname(HERE))}`" for f in data["folders"]) + ". "
+           "Fractions: count/total (68 % Wilson interval); means: mean +- standard error (number of packings).",
+           "", "## Mechanisms (Table II extended)", "", head]
+    for name in ("ambushed", "null_mode", "instability", "unclassified"):
+        out.append(f"| {name} | " + " | ".join(_fr(x["mechanisms"].get(name)) for x in g) + " |")
+    out.append("| paper | " + " | ".join(
+        ", ".join(f"{k[:4]} {v['paper_count']}/{v['paper_total']}" for k, v in x["mechanisms"].items()
+                  if v.get("paper_count") is not None) or "-" for x in g) + " |")
+    out += ["", "## Nontrivial null modes (Table IV extended)", "", head]
+    for when in ("before", "at", "during"):
+        out.append(f"| {when} | " + " | ".join(
+            "-" if x["null_modes"][when]["mean"] is None else
+            f"{x['null_modes'][when]['mean']:.2f}" + (f" (paper {x['null_modes'][when]['paper']:.2f})"
+                                                      if x["null_modes"][when]["paper"] is not None else "")
+            for x in g) + " |")
+    out += ["", "## Kinds of status change at the trigger", "", head]
+    for name in sorted({k for x in g for k, v in x["kinds"].items() if v["count"]}):
+        out.append(f"| {name} | " + " | ".join(_fr(x["kinds"].get(name)) for x in g) + " |")
+    out += ["", "## Trigger, growth rate, localisation", "", head]
+    for key, label in (("R_trigger", "R_trigger"), ("t_trigger", "t_trigger"), ("beta_total_fit", "beta (total fit)"),
+                       ("beta_theory", "beta (Eq. 28)"), ("H_initial", "H at the loading start"),
+                       ("grains_in_motion", "grains in motion (N PR)"), ("grains_in_mode", "grains in mode (N PR)"),
+                       ("wall_distance_rel", "wall distance / half side")):
+        out.append(f"| {label} | " + " | ".join(_ms(x[key], 3) for x in g) + " |")
+    out += ["", "## Cost per seed (median wall time, s, as run)", "", head]
+    for key, label in (("cost_dem", "DEM"), ("cost_analysis", "trigger analysis"), ("steps", "steps")):
+        out.append(f"| {label} | " + " | ".join(
+            "-" if x[key]["median"] is None else f"{x[key]['median']:.4g}" for x in g) + " |")
+    out.append("")
+    for key, f in data["fits"].items():
+        if f:
+            out.append(f"- {key}: ~ N^{f['exponent']:.2f} (N = {f['n_range'][0]}-{f['n_range'][1]}, "
+                       f"{f['points']} sizes)")
+    out += ["", "## Sizing for a cluster (per seed, extrapolated)", "",
+            "| N | DEM on 1 rank (h) | trigger analysis (h) | LU factors of k (MB) | one state (MB) |",
+            "|---|---|---|---|---|"]
+    for r in data["sizing"]:
+        def h(v):
+            return "-" if v is None else f"{v:.3g}"
+        out.append(f"| {r['n']} | {h(r['dem_hours'])} | {h(r['analysis_hours'])} | {h(r['factor_mb'])} | "
+                   f"{r['state_mb']:.3g} |")
+    if data["sizing"]:
+        r = data["sizing"][0]
+        out += ["", f"From {r['us_per_grain_step']:.3g} us per grain-step (the largest N measured) and "
+                f"{r['steps']:.3g} steps per seed (the median)." if r["us_per_grain_step"] else ""]
+    return "\n".join(out) + "\n"
+
+
+def import_summaries(source: str, dest: str = ENSEMBLES) -> int:
+    """Copy the small result files of a study or ensemble folder (its
+    n<N>/ensemble.json and n<N>/seed-S/summary.json; not the run files) into
+    ``dest`` under the same names, each written atomically. Returns the
+    number of summaries copied."""
+    from granfail.jsonio import write_bytes_atomic
+    copied = 0
+    for nd in sorted(os.listdir(source)):
+        src_n = os.path.join(source, nd)
+        if not (nd.startswith("n") and nd[1:].isdigit() and os.path.isdir(src_n)):
+            continue
+        for root, dirs, files in os.walk(src_n):
+            dirs[:] = [d for d in dirs if not d.endswith(".segments")]
+            for name in ("summary.json", "ensemble.json"):
+                if name in files:
+                    rel = os.path.relpath(os.path.join(root, name), source)
+                    target = os.path.join(dest, rel)
+                    os.makedirs(os.path.dirname(target), exist_ok=True)
+                    with open(os.path.join(root, name), "rb") as fh:
+                        write_bytes_atomic(target, fh.read())
+                    copied += name == "summary.json"
+    return copied
+
+
+def main(argv=None) -> int:
+    from granfail.cli import ArgumentParser
+    from granfail.jsonio import emit_json, write_bytes_atomic, write_json_atomic
+    ap = ArgumentParser(prog="scaling/scaling_charts.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("folders", nargs="*", metavar="FOLDER", help=f"ensemble folders (default: every n*/ in "
+                                                                 f"{os.path.relpath(ENSEMBLES)})")
+    ap.add_argument("--out", default=RESULTS, metavar="DIR", help="where the tables and charts go")
+    ap.add_argument("--json", metavar="PATH|-", help="also write the data as JSON to PATH ('-': stdout)")
+    ap.add_argument("--import", dest="imports", action="append", default=[], metavar="DIR",
+                    help="first copy the summaries of the study or ensemble folder DIR (its n<N>/...) into "
+                         f"{os.path.relpath(ENSEMBLES)}")
+    args = ap.parse_args(argv)
+    for src in args.imports:
+        if not os.path.isdir(src):
+            ap.error(f"--import {src}: no such folder")
+        print(f"scaling_charts: {import_summaries(src)} summaries from {src}", file=sys.stderr)
+    folders = args.folders or sorted((os.path.join(ENSEMBLES, d) for d in os.listdir(ENSEMBLES)
+                                      if d.startswith("n") and d[1:].isdigit()), key=lambda p: int(p.rsplit("n", 1)[1]))
+    data = gather(folders)
+    os.makedirs(args.out, exist_ok=True)
+    write_json_atomic(os.path.join(args.out, "scaling_tables.json"), data)
+    write_bytes_atomic(os.path.join(args.out, "scaling_tables.md"), markdown(data).encode())
+    for name, fn in (("mechanisms", chart_mechanisms), ("null_modes", chart_null_modes), ("kinds", chart_kinds),
+                     ("trigger", chart_trigger), ("localisation", chart_localisation), ("cost", chart_cost)):
+        fn(data, os.path.join(args.out, f"scaling_{name}.png"))
+    if args.json:
+        emit_json(args.json, data)
+    print(f"scaling_charts: {len(data['groups'])} N from {len(folders)} folder(s) -> {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,64 @@
+"""scaling/scaling_charts.py: the power-law fit on exact laws, the tables of
+fake ensembles (counts, intervals, means) and the import of the small
+result files only."""
+import json
+import math
+import os
+import sys
+
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), os.pardir, "scaling"))
+import scaling_charts as SC  # noqa: E402
+
+
+def test_power_fit_recovers_an_exact_law():
+    ns = [16, 64, 256, 1024]
+    f = SC.power_fit(ns, [3.0 * n ** 1.5 for n in ns])
+    assert f["exponent"] == pytest.approx(1.5, rel=1e-12) and f["prefactor"] == pytest.approx(3.0, rel=1e-10)
+    assert SC.power_fit([16], [1.0]) is None  # one point has no slope
+    assert SC.power_fit([16, 32], [None, 0.0]) is None  # no positive values
+
+
+def _summary(n, seed, mech, R, wall, analysis, loc=None):
+    return {"n": n, "seed": seed, "failure_detected": True, "trigger_mechanism": mech, "trigger_kind": "sliding",
+            "R_trigger": R, "t_trigger": 10.0 * R, "wall_time": wall, "trigger_analysis_time": analysis,
+            "steps": 1000, "null_modes_before": 0, "null_modes_at": 1, "null_modes_during": 0, "localisation": loc}
+
+
+def _write(tmp_path, summaries):
+    for s in summaries:
+        d = tmp_path / "study" / f"n{s['n']}" / f"seed-{s['seed']:06d}"
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "summary.json").write_text(json.dumps(s))
+        (d / "run.h5").write_bytes(b"not small")
+
+
+def test_tables_of_fake_ensembles(tmp_path):
+    loc = {"pr_motion": 0.5, "pr_mode": 0.25, "wall_distance_rel": 0.2, "wall_distance": 1.0}
+    ss = [_summary(16, k, "null_mode" if k < 3 else "instability", 1.0 + k, 2.0, 1.0, loc) for k in range(4)]
+    ss += [_summary(64, 10 + k, "ambushed", 2.0, 8.0, 4.0) for k in range(3)]
+    _write(tmp_path, ss)
+    data = SC.gather([str(tmp_path / "study" / "n16"), str(tmp_path / "study" / "n64")])
+    g16, g64 = data["groups"]
+    assert (g16["n"], g16["seeds"], g64["seeds"]) == (16, 4, 3)
+    m = g16["mechanisms"]
+    assert (m["null_mode"]["count"], m["null_mode"]["total"], m["instability"]["count"]) == (3, 4, 1)
+    assert m["null_mode"]["low"] < 0.75 < m["null_mode"]["high"]
+    assert m["null_mode"]["paper_count"] == 14  # the paper's Table II at N = 16
+    assert g16["R_trigger"]["mean"] == pytest.approx(2.5)
+    assert g16["R_trigger"]["sem"] == pytest.approx(math.sqrt(5 / 3) / 2)
+    assert g16["grains_in_motion"]["mean"] == pytest.approx(8.0)  # N PR = 16 x 0.5
+    assert g64["grains_in_motion"]["n"] == 0  # no localisation in these summaries
+    # cost laws: 2 s at N = 16 and 8 s at 64 is N^1
+    assert data["fits"]["cost_dem"]["exponent"] == pytest.approx(1.0, rel=1e-12)
+    md = SC.markdown(data)
+    assert "| null_mode | 3/4 (" in md and "| ambushed | 0/4 (" in md and "3/3 (" in md
+
+
+def test_import_copies_the_summaries_and_not_the_run_files(tmp_path):
+    _write(tmp_path, [_summary(32, 5, "instability", 1.0, 1.0, 1.0)])
+    dest = tmp_path / "results"
+    assert SC.import_summaries(str(tmp_path / "study"), str(dest)) == 1
+    assert json.loads((dest / "n32" / "seed-000005" / "summary.json").read_text())["seed"] == 5
+    assert not (dest / "n32" / "seed-000005" / "run.h5").exists()
