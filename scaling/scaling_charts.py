@@ -161,6 +161,12 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path):
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def _fraction_panel(ax, groups, key, names, title, paper=True):
     ns = [g["n"] for g in groups]
     for k, name in enumerate(names):
@@ -190,9 +196,7 @@ def chart_mechanisms(data, path):
     _fraction_panel(ax, data["groups"], "mechanisms", ("ambushed", "null_mode", "instability", "unclassified"),
                     "Trigger mechanism (Table II extended); squares: paper")
     ax.set_ylabel("fraction of packings (68 % Wilson interval)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def chart_kinds(data, path):
@@ -201,9 +205,7 @@ def chart_kinds(data, path):
     names = sorted({k for g in data["groups"] for k, v in g["kinds"].items() if v["count"]})
     _fraction_panel(ax, data["groups"], "kinds", names, "Kind of status change at the trigger", paper=False)
     ax.set_ylabel("fraction of packings")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def _mean_panel(ax, groups, key, label, shift=1.0, **kw):
@@ -235,9 +237,7 @@ def chart_null_modes(data, path):
     ax.set_ylabel("nontrivial null modes per packing (+- s.e.)")
     ax.set_title("Table IV extended; squares: paper")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def chart_trigger(data, path):
@@ -258,9 +258,7 @@ def chart_trigger(data, path):
     for ax, key in zip(axes[:2], ("R_trigger", "t_trigger")):
         ax.plot([16], [paper16[key]], "s", mfc="none", ms=9, color="k", label="paper, N = 16")
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def chart_localisation(data, path):
@@ -276,13 +274,12 @@ def chart_localisation(data, path):
     a.set_ylabel("grains taking part, N x participation ratio")
     a.legend(fontsize=8)
     _mean_panel(b, g, "wall_distance_rel", "trigger contact")
-    b.axhline(0.5, color="k", ls=":", lw=1)
+    b.axhline(1 / 3, color="k", ls=":", lw=1)
     b.set_ylabel("distance to the nearest wall / half box side")
     b.set_ylim(-0.02, 1.02)
-    b.set_title("0.5: the mean of a point placed uniformly at random")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    # P(rel > r) = (1 - r)^2 for a point uniform in a square: mean 1/3
+    b.set_title("dotted: 1/3, the mean for a point uniform in a square box")
+    _save(plt, fig, path)
 
 
 def chart_cost(data, path):
@@ -305,9 +302,7 @@ def chart_cost(data, path):
     ax.set_ylabel("wall time per seed, median (s)")
     ax.set_title("Cost per seed (as run: see the tables for the load)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 # ------------------------------------------------------------------------------------------ tables
