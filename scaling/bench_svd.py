@@ -2,7 +2,8 @@
 
     .venv/bin/python scaling/bench_svd.py [--n-list 16,256,4096,16384,65536]
         [--kinds prepared,near_failure,many_null] [--methods auto,cross_sinvert] [--repeat 3]
-        [--json PATH|-] [--chart PNG] [--cache DIR] [--blas CORETYPE] [-granfail_svd_... PETSc options]
+        [--slow-run S] [--json PATH|-] [--chart PNG] [--cache DIR] [--blas CORETYPE]
+        [-granfail_svd_... PETSc options]
 
 For each N and each kind of packing (:func:`granfail.packings.benchmark_packing`:
 ``prepared``, every contact sticking, k symmetric; ``near_failure``, a loaded
@@ -277,6 +278,8 @@ def parse(argv):
     p.add_argument("--seed", type=int, default=1, help="packing seed (default 1)")
     p.add_argument("--time-limit", type=float, default=NAIVE_TIME_LIMIT,
                    help="seconds after which a naive SLEPc method or a scipy peer is stopped (default %(default)s)")
+    p.add_argument("--slow-run", type=float, default=SLOW_RUN,
+                   help="seconds; a method run slower than this is not repeated (default %(default)s)")
     p.add_argument("--fail-rtol", type=float, default=1e-6,
                    help="relative error of the smallest nonzero values above which a run fails (default 1e-6)")
     p.add_argument("--json", metavar="PATH|-", default=str(HERE / "results" / "svd.json"),
@@ -418,7 +421,7 @@ def sweep(a, _petsc):
                             warnings.simplefilter("ignore")  # the svds peers warn on every non-convergence
                             runs.append(run_method(name, A, a_csr, a.nsv, a.time_limit))
                         mem = m if mem is None or (m.extra_mb or 0) > (mem.extra_mb or 0) else mem
-                        if runs[-1]["wall_time"] > SLOW_RUN:
+                        if runs[-1]["wall_time"] > a.slow_run:
                             break
                     except (SpectrumError, Exception) as exc:  # a failing method is a result, not a crash
                         error = f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}"

@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["gather", "apply", "orthonormal", "range_basis", "rayleigh_ritz", "random_block", "project_out",
+__all__ = ["gather", "apply", "orthonormal", "range_basis", "rayleigh_ritz", "random_block", "random_chunks",
+           "project_out",
            "ProjectedOperator", "mumps_lu", "mumps_null_pivot_detection", "mat_solve", "is_symmetric",
            "fmatmul", "GRAM_RTOL"]
 
@@ -61,6 +62,13 @@ def apply(A, X: np.ndarray, transpose: bool = False) -> np.ndarray:
         finally:
             At.destroy()
     if p > 1 and not transpose:
+        if p > _CHUNK:
+            # 64 columns at a time into one result: PETSc's product and its copy then hold 64
+            # columns, not two more n x p blocks (360 MB each near failure at N = 65536)
+            out = np.empty((n, p), order="F")
+            for j0 in range(0, p, _CHUNK):
+                out[:, j0:j0 + _CHUNK] = apply(A, X[:, j0:j0 + _CHUNK])
+            return out
         r0, r1 = A.getOwnershipRange()
         pcomm = A.getComm()
         B = _dense(X[r0:r1], n, pcomm)
@@ -85,6 +93,10 @@ def apply(A, X: np.ndarray, transpose: bool = False) -> np.ndarray:
     x.destroy()
     y.destroy()
     return out
+
+
+#: columns per sparse-times-dense product in :func:`apply`
+_CHUNK = 64
 
 
 def _dense(local: np.ndarray, n: int, pcomm, writable: bool = False):
@@ -202,10 +214,24 @@ def random_block(n: int, p: int, seed: int) -> np.ndarray:
     Column-major, the layout PETSc's dense matrices use, so a block solve
     takes it without a copy.
     """
-    x = np.random.default_rng(seed).random((p, n))
-    x *= 2.0
-    x -= 1.0
-    return x.T
+    if p == 0:
+        return np.zeros((n, 0), order="F")
+    return next(random_chunks(n, p, seed, p))[2]
+
+
+def random_chunks(n: int, p: int, seed: int, width: int):
+    """The columns of ``random_block(n, p, seed)``, ``width`` at a time: (j0, j1, block[:, j0:j1]).
+
+    The generator fills the (p, n) transpose row by row, so consecutive calls
+    give the same numbers as one call, and the whole block never has to exist.
+    """
+    rng = np.random.default_rng(seed)
+    for j0 in range(0, p, width):
+        j1 = min(j0 + width, p)
+        x = rng.random((j1 - j0, n))
+        x *= 2.0
+        x -= 1.0
+        yield j0, j1, x.T
 
 
 def project_out(a: np.ndarray, Z: np.ndarray | None, comm, passes: int = 2) -> None:

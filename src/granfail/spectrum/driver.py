@@ -207,11 +207,14 @@ def _ritz(A, V, known):
     sig = np.concatenate([s, s2])
     order = np.argsort(sig, kind="stable")
     mask = np.concatenate([np.ones(d, dtype=bool), np.zeros(s2.shape[0], dtype=bool)])
-    # the result blocks are written once, in order (near failure each is 360 MB)
+    # the result blocks are written once, in order, and each null basis is let go as soon as it is
+    # copied (near failure each block is 360 MB; the caller hands ``known`` over as a list)
     Vr = np.empty((V.shape[0], sig.shape[0]), order="F")
-    P = np.empty_like(Vr)
     for j, i in enumerate(order):
         Vr[:, j] = NR[:, i] if i < d else V2[:, i - d]
+    NR = known[0] = None
+    P = np.empty_like(Vr)
+    for j, i in enumerate(order):
         P[:, j] = NL[:, i] if i < d else P2[:, i - d]
     return sig[order], Vr, P, mask[order]
 
@@ -239,6 +242,7 @@ def _triplets(A, solver, nsv: int, n: int, knobs: Knobs, smax: float, want_left:
     while True:
         V = solver.right(nev)
         known = solver.null_bases()
+        known = None if known is None else list(known)
         sig, Vr, P, is_known = _ritz(A, V, known)
         del known, V
         null_dim = null_count(sig, smax, knobs.null_rtol)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..petsc import (ProjectedOperator, apply, fmatmul, gather, is_symmetric, mat_solve, mumps_lu, orthonormal,
-                     random_block, range_basis, rayleigh_ritz)
+                     random_block, random_chunks, range_basis, rayleigh_ritz)
 from .block_krylov import largest_eigenpairs
 from .krylov import configure_and_solve
 from .result import SpectrumError, SubspaceMethod, knob
@@ -135,9 +135,15 @@ class LuPinv(SubspaceMethod):
         """
         A, n, cut = self.A, self.n, self.knobs.null_rtol * self.smax
         p = self.null_dim_mumps + 4
-        # X is made again for the subtraction rather than kept through the solve (one block less)
-        B = self._solve_block(apply(A, random_block(n, p, seed), transpose=transpose), transpose=transpose)
-        B -= random_block(n, p, seed)
+        # X is made in slices, once for A X and again for the subtraction, rather than kept through
+        # the solve: the peak holds two n x p blocks here (A X and B), not four
+        AX = np.empty((n, p), order="F")
+        for j0, j1, Xc in random_chunks(n, p, seed, 64):
+            AX[:, j0:j1] = apply(A, Xc, transpose=transpose)
+        B = self._solve_block(AX, transpose=transpose)
+        del AX
+        for j0, j1, Xc in random_chunks(n, p, seed, 64):
+            B[:, j0:j1] -= Xc
         with self.timer("null_orthonormalise"):
             Q, R = range_basis(B)
         del B
