@@ -30,8 +30,9 @@ test: test-serial test-blas test-mpi
 test-serial: setup
 	$(PY) -m pytest -q -p no:cacheprovider
 
+# one BLAS thread per rank: two ranks with OpenBLAS's own threads each oversubscribe two cores
 test-mpi: setup
-	$(MPI_TIMEOUT) env $(MPIRUN) -n 2 $(PY) -m mpi4py -m pytest -q -p no:cacheprovider --color=no -m mpi tests
+	$(MPI_TIMEOUT) env OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(MPIRUN) -n 2 $(PY) -m mpi4py -m pytest -q -p no:cacheprovider --color=no -m mpi tests
 
 test-blas: setup
 	OPENBLAS_CORETYPE=Prescott $(PY) -m pytest -q -p no:cacheprovider $(BLAS_TESTS)
