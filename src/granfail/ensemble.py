@@ -450,7 +450,9 @@ def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, 
     ranks that work on one seed together. ``trigger_options``: the
     TriggerOptions of every seed's analysis (None: the defaults). Every rank
     returns the same report."""
+    import contextlib
     from . import groups
+    from .trigger.group import ProbeGroup, serve
     rank, size = (comm.Get_rank(), comm.Get_size()) if comm is not None else (0, 1)
     check_ranks_per_run(ranks_per_run, size)
     rep = EnsembleReport(out=out, config=cfg, seeds=list(seeds), ranks=size, ranks_per_run=ranks_per_run,
@@ -472,9 +474,12 @@ def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, 
     progress = _Progress(rep, quiet) if rank == 0 else None
     mine: list[SeedResult] = []
     if ranks_per_run > 1 and group.Get_rank() != 0:
-        groups.help_leader(group)
+        # a helper: no DEM and no file, only the PETSc/SLEPc solves of the leader's
+        # analyses, seed after seed, until the leader closes its ProbeGroup
+        serve(group)
     else:
-        with groups.leader_probes(group, ranks_per_run) as probes:
+        # with one rank per run each rank solves alone, as a serial run
+        with (ProbeGroup(group) if ranks_per_run > 1 else contextlib.nullcontext()) as probes:
             for seed in rep.seeds:
                 if interrupt is not None and interrupt():
                     break

@@ -5,7 +5,9 @@ group, rank 0 (the *leader*) does everything that touches files or runs the
 DEM: it claims seeds, prepares and loads the packings, replays the failure
 window and classifies it. The other ranks (the *helpers*) only lend
 themselves to the collective part of the trigger analysis, the PETSc
-matrices and SLEPc/MUMPS solves of each probe (:mod:`granfail.trigger.group`):
+matrices and SLEPc/MUMPS solves of each probe (:mod:`granfail.trigger.group`,
+which uses the messages of this module; it sits below the trigger analysis
+and the ensemble in the pipeline and imports neither):
 the leader sends them the state to probe and they join the solves on the
 group communicator. So files have one writer, and a helper never needs the
 seed, the run file or the replay.
@@ -22,8 +24,7 @@ from __future__ import annotations
 
 import time
 
-__all__ = ["POLL", "split", "receive", "send_to_helpers", "polite_barrier", "mpi_comm", "start_petsc",
-           "leader_probes", "help_leader"]
+__all__ = ["POLL", "split", "receive", "send_to_helpers", "polite_barrier", "mpi_comm", "start_petsc"]
 
 #: seconds between two tests of a pending message or barrier
 POLL = 0.05
@@ -88,24 +89,3 @@ def start_petsc(group) -> None:
     petsc4py.init(["granfail"], comm=group)
     importlib.import_module("petsc4py.PETSc")
     _petsc.init(["granfail"])  # adopts the running PETSc (and starts SLEPc on it)
-
-
-def leader_probes(group, ranks_per_run: int):
-    """The leader's :class:`~granfail.trigger.group.ProbeGroup`, a context
-    manager (None with one rank per run: each rank then solves alone, as a
-    serial run); closing it releases the group's helpers from
-    :func:`help_leader`."""
-    import contextlib
-    if ranks_per_run == 1:
-        return contextlib.nullcontext()
-    from .trigger.group import ProbeGroup
-    return ProbeGroup(group)
-
-
-def help_leader(group) -> None:
-    """A helper's part of an ensemble: no DEM and no file; it joins the
-    PETSc/SLEPc solves of the leader's trigger analyses, seed after seed,
-    until the leader has no seed left (or is interrupted, or raises) and
-    closes its ProbeGroup."""
-    from .trigger.group import serve
-    serve(group)
