@@ -96,6 +96,7 @@ def gather(folders) -> dict:
         row["cost_dem"] = _stat(s.get("wall_time") for s in ss)
         row["cost_analysis"] = _stat(s.get("trigger_analysis_time") for s in ss)
         row["steps"] = _stat(s.get("steps") for s in ss)
+        row["dt"] = _stat(s.get("dt") for s in ss)["median"]
         row["dem_us_per_grain_step"] = _stat(
             1e6 * s["wall_time"] / (s["n"] * s["steps"]) for s in ss
             if isinstance(s.get("wall_time"), (int, float)) and s.get("steps"))
@@ -106,39 +107,67 @@ def gather(folders) -> dict:
     return {"folders": list(folders), "groups": groups, "fits": fits, "sizing": sizing(groups, fits)}
 
 
-def sizing(groups: list, fits: dict) -> list:
-    """Time and memory per seed at the N of SIZING_N, from the measured laws.
+#: probes of the costliest trigger analysis: 40 later status changes examined
+#: (ClassifyCriterion's cap), counted on an N = 128 seed: 86 with the
+#: spectrum, 249 without (335 in all)
+PROBES_WORST = {"spectrum": 86, "plain": 249}
+#: loading time the replay covers (fine_before + fine_after, and the 0.2
+#: probes around the trigger), in time units
+REPLAY_TIME = 6.5
 
-    The DEM runs on one rank: its time is the measured cost per grain-step
-    (the median over the largest measured N) times N times the steps to
-    failure (their measured median; the loading time to failure does not
-    grow with N because the rate is proportional to the box, Eq. 6). The
-    analysis time follows its fitted power law. Memory: a state is about
-    200 bytes per grain (positions, velocities, contacts), a run keeps a
-    few tens of snapshots; the analysis's sparse LU of k holds about the
-    factors measured by the SVD benchmark (scaling/results/svd.json),
-    extrapolated as N log N.
+
+def sizing(groups: list, fits: dict) -> list:
+    """Time and memory per seed at the N of SIZING_N, from measured costs.
+
+    * DEM (one rank): the cost per grain-step measured at the largest N of
+      the ensembles times N times the median steps to failure (the loading
+      time to failure does not grow with N: the rate is proportional to
+      the box, Eq. 6).
+    * Trigger analysis: the costliest case, PROBES_WORST probes, each at
+      the CPU time per probe of scaling/results/probe_cost.json (near-failure
+      packings, with and without the spectrum; a power law through the
+      measured N beyond them), plus the replay of REPLAY_TIME.
+    * Memory: the LU factors of k from scaling/results/svd.json (the largest
+      N, extrapolated as N log N) and the solver's peak near failure, which
+      the SVD benchmark measured at 11x the factors at N = 65536 (the null
+      bases of a few hundred modes).
     """
     if not groups:
         return []
     big = max(groups, key=lambda g: g["n"])
     us = big["dem_us_per_grain_step"]["median"]
     steps = statistics.median([g["steps"]["median"] for g in groups if g["steps"]["median"]])
+    dt = statistics.median([g["dt"] for g in groups if g.get("dt")]) if any(g.get("dt") for g in groups) else None
     factor_mb, factor_n = _svd_factor_mb()
+    probe = _probe_laws()
     rows = []
     for n in SIZING_N:
-        row = {"n": n, "dem_hours": None, "analysis_hours": None, "factor_mb": None,
-               "steps": steps, "us_per_grain_step": us}
+        row = {"n": n, "dem_hours": None, "analysis_hours": None, "factor_mb": None, "solver_peak_gb": None,
+               "steps": steps, "us_per_grain_step": us, "probe_law": probe}
         if us:
             row["dem_hours"] = us * 1e-6 * n * steps / 3600
-        fa = fits.get("cost_analysis")
-        if fa:
-            row["analysis_hours"] = fa["prefactor"] * n ** fa["exponent"] / 3600
+        if probe and us and dt:
+            sec = sum(PROBES_WORST[k] * probe[k]["prefactor"] * n ** probe[k]["exponent"] for k in PROBES_WORST)
+            sec += us * 1e-6 * n * REPLAY_TIME / dt
+            row["analysis_hours"] = sec / 3600
         if factor_mb:
             row["factor_mb"] = factor_mb * (n * math.log(n)) / (factor_n * math.log(factor_n))
+            row["solver_peak_gb"] = 11 * row["factor_mb"] / 1024
         row["state_mb"] = 200 * n / 2**20
         rows.append(row)
     return rows
+
+
+def _probe_laws() -> dict | None:
+    """Power laws of the CPU time per probe (plain, spectrum) from probe_cost.json."""
+    import json
+    try:
+        with open(os.path.join(RESULTS, "probe_cost.json")) as fh:
+            rows = json.load(fh)["rows"]
+    except (OSError, ValueError, KeyError):
+        return None
+    laws = {k: power_fit([r["n"] for r in rows], [r.get(f"{k}_cpu_s") for r in rows]) for k in PROBES_WORST}
+    return laws if all(laws.values()) else None
 
 
 def _svd_factor_mb() -> tuple[float | None, int]:
@@ -359,13 +388,14 @@ def markdown(data: dict) -> str:
             out.append(f"- {key}: ~ N^{f['exponent']:.2f} (N = {f['n_range'][0]}-{f['n_range'][1]}, "
                        f"{f['points']} sizes)")
     out += ["", "## Sizing for a cluster (per seed, extrapolated)", "",
-            "| N | DEM on 1 rank (h) | trigger analysis (h) | LU factors of k (MB) | one state (MB) |",
-            "|---|---|---|---|---|"]
+            "| N | DEM on 1 rank (h) | trigger analysis, costliest (h) | LU factors of k (MB) | "
+            "solver peak near failure (GB) | one state (MB) |",
+            "|---|---|---|---|---|---|"]
     for r in data["sizing"]:
         def h(v):
             return "-" if v is None else f"{v:.3g}"
         out.append(f"| {r['n']} | {h(r['dem_hours'])} | {h(r['analysis_hours'])} | {h(r['factor_mb'])} | "
-                   f"{r['state_mb']:.3g} |")
+                   f"{h(r['solver_peak_gb'])} | {r['state_mb']:.3g} |")
     if data["sizing"]:
         r = data["sizing"][0]
         out += ["", f"From {r['us_per_grain_step']:.3g} us per grain-step (the largest N measured) and "
