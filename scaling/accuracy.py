@@ -35,8 +35,6 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
 PAPER_RATE = 1.28e-3  # Eq. 6 at N = 16; the default rate is this x box_length
 STUDIES = ("dt", "rate", "quasistatic")
-#: the modules that make a run's dynamics (a change elsewhere touches only the trigger analysis)
-DEM_SOURCES = ("_dem", "_dem_kernel", "kernel", "protocols", "scene", "contacts", "failure", "observables", "params")
 
 
 # --------------------------------------------------------------------------- variants
@@ -365,29 +363,26 @@ def quasistatic(ensembles, factor: float, ref_root: str, scratch: str, run: bool
             rows.append(row)
         blocks.append({"n": n, "seeds": seeds, "factor": factor, "rate": v["rate"], "t_max": v["t_max"],
                        "reference_folder": os.path.join(ref_root, f"n{n}"), "folder": folder, "rows": rows})
-    ref_commit, mine = _git(ref_root, "rev-parse", "HEAD"), (_context(scratch)["commit"] or "").split(" ")[0]
-    changed = _git(os.path.dirname(HERE), "diff", "--name-only", ref_commit, mine, "--", "src/granfail") \
-        if ref_commit and mine else None
-    return {"study": "quasistatic", "reference_root": ref_root, "reference_commit": ref_commit, "ensembles": blocks,
-            "source_changes_since_reference": None if changed is None else changed.split()}
+    # the reference checkout's commit now: its runs may come from processes started at an earlier commit
+    head = _git(ref_root, "rev-parse", "HEAD")
+    return {"study": "quasistatic", "reference_root": ref_root, "reference_head_now": head, "ensembles": blocks}
 
 
 def quasistatic_markdown(doc: dict) -> str:
     ctx = doc["context"]
     lines = ["# Quasistatic check at larger N (Fig. 2's test)", "",
              "Made by `scaling/accuracy.py --study quasistatic`. The default-rate runs are the scaling study's own "
-             f"seeds, read from `{doc['reference_root']}` (code {doc['reference_commit'] or 'unknown'}); only the "
+             f"seeds, read from `{doc['reference_root']}` (whose checkout was at {doc['reference_head_now']} when "
+             "this was written; its runs were made by processes started earlier, perhaps at an earlier commit); "
+             "only the "
              "slower runs were made here, the same seeds loaded at the halved rate with t_max doubled "
              f"(code {ctx['commit'] or 'unknown'}). If the loading is quasistatic "
              "the trigger load and mechanism of each seed do not change when the rate is halved. A seed whose "
              "default-rate run was not finished by the background study when this table was written is shown "
-             "as n/a. The machine was shared with other jobs (2 cores, 1-minute load average "
+             "as n/a. The last column, where it was run (--qs-reanalyse), is the trigger analysis of this code "
+             "redone on a copy of the default-rate run (its DEM not rerun): it tells a change of the analysis code "
+             "from a change of the rate. The machine was shared with other jobs (2 cores, 1-minute load average "
              f"{ctx['load_average_1min']:.1f} at writing).", ""]
-    changed = doc.get("source_changes_since_reference")
-    if changed is not None:
-        dem = [f for f in changed if f.split("/")[-1].split(".")[0] in DEM_SOURCES]
-        lines += [f"Source files of granfail that differ between the two commits: {', '.join(changed) or 'none'}; "
-                  f"of the DEM's own ({', '.join(DEM_SOURCES)}): {', '.join(dem) or 'none'}.", ""]
     for blk in doc["ensembles"]:
         lines += [f"## N = {blk['n']} (halved rate eps = {blk['rate']:.3g}, t_max = {blk['t_max']:g})", "",
                   "| seed | R_trigger default | R_trigger halved | dR_trigger | mechanism default | "
@@ -402,6 +397,10 @@ def quasistatic_markdown(doc: dict) -> str:
                          f"{_f(a.get('R_failure'), '{:.4f}')} | {_f(b.get('R_failure'), '{:.4f}')} | "
                          + (f"{_f(c.get('R_trigger'), '{:.4f}')}, {c.get('trigger_mechanism')} |" if c
                             else "not run |"))
+        if not any(r["halved"] for r in blk["rows"]):
+            lines += ["", f"The halved-rate runs of N = {blk['n']} were not made: no seed is finished in "
+                          f"`{blk['folder']}`.", ""]
+            continue
         same = [r["mechanism_agrees"] for r in blk["rows"] if "mechanism_agrees" in r]
         lines += ["", f"Mechanism unchanged on {sum(same)} of {len(same)} seeds compared "
                       f"({len(blk['rows'])} asked)."]
