@@ -95,3 +95,21 @@ def test_cli_run_writes_summary(tmp_path, capsys):
     # a second run into the same folder is refused, the first is kept
     assert main(["run", "--n", "16", "--out", str(out), "--quiet"]) == 2
     assert json.loads((out / "summary.json").read_text()) == s
+
+
+def test_atomic_writer_leaves_a_special_file_in_place(tmp_path):
+    """--json /dev/null (or a FIFO) is written to, not replaced: a rename onto
+    it would turn the device into a regular file (as root, /dev/null itself)."""
+    import stat
+    import threading
+    from granfail.jsonio import write_bytes_atomic
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(open(fifo, "rb").read()))
+    reader.start()
+    write_bytes_atomic(str(fifo), b'{"a": 1}')
+    reader.join(timeout=30)
+    assert got == [b'{"a": 1}']
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+    assert os.listdir(tmp_path) == ["pipe"]  # no temporary file left beside it

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import sys
 
 __all__ = ["JSONTargetError", "json_default", "strict", "dumps", "write_bytes_atomic", "write_json_atomic", "emit_json",
@@ -32,7 +33,20 @@ def json_default(o):
 def write_bytes_atomic(path: str, data) -> None:
     """Write ``data`` under a temporary name, fsync it, rename it into place
     and fsync the folder: the file at ``path`` is whole or absent. Raises
-    ``OSError`` (the temporary file removed) when the write fails."""
+    ``OSError`` (the temporary file removed) when the write fails.
+
+    A target that exists and is not a regular file (``/dev/null``, a FIFO,
+    ``/dev/stdout``) is written to directly: renaming onto it would replace
+    the device itself (as root, ``--json /dev/null`` would turn the system's
+    /dev/null into a regular file)."""
+    try:
+        special = not stat.S_ISREG(os.stat(path).st_mode)
+    except FileNotFoundError:
+        special = False
+    if special:
+        with open(path, "wb") as fh:
+            fh.write(data)
+        return
     tmp = f"{path}.tmp{os.getpid()}"
     try:
         with open(tmp, "wb") as fh:
