@@ -16,7 +16,7 @@ measures answer it for one trigger, both in the grains' own terms:
   (the motion that leads to failure) and of the triggering mode: the
   nontrivial null mode the motion follows (its projection on the null
   space after the trigger) for a null-mode trigger, the pseudoinverse
-  velocity ``v_th`` (Eq. 27) of the state just after the trigger otherwise
+  velocity ``v_th`` (Eq. 19) of the state just after the trigger otherwise
   (it grows along the softest direction as the stiffness turns negative).
 
 * the **distance from the trigger to the nearest wall**: the contact point
@@ -95,13 +95,13 @@ def localise(after, state_after_trigger, state_following, mechanism: str, change
     n = int(state_following.n)
     pr_motion = participation_ratio(state_following.vel)
     pr_mode, which = math.nan, ""
-    basis = getattr(after, "nontrivial_full", None) if after is not None else None
+    basis = after.nontrivial_full if after is not None else None
     if mechanism == "null_mode" and basis is not None and basis.shape[1] > 0:
         v = np.zeros(basis.shape[0])
         v[after.dof_index] = full_velocity(state_following)[after.dof_index]
         mode = basis @ (basis.T @ v)  # the part of the motion in the null space after the trigger
         pr_mode, which = participation_ratio(_grain_translations(mode, n)), "null_mode"
-    elif after is not None and getattr(after, "vth_full", None) is not None:
+    elif after is not None and after.vth_full is not None:
         pr_mode, which = participation_ratio(_grain_translations(after.vth_full, n)), "v_th"
     d, d_rel = (math.nan, math.nan) if change is None else wall_distance(state_after_trigger, change.i, change.j)
     return Localisation(pr_motion=pr_motion, pr_mode=pr_mode, mode=which, n_grains=n,

@@ -93,7 +93,7 @@ class Probe:
     null_nontrivial: int | None = None
     sigma_min: float = math.nan
     nontrivial_full: np.ndarray | None = field(default=None, repr=False)
-    vth_full: np.ndarray | None = field(default=None, repr=False)  # v_th (Eq. 27), full layout, with the spectrum
+    vth_full: np.ndarray | None = field(default=None, repr=False)  # v_th (Eq. 19), full layout, with the spectrum
     dof_index: np.ndarray | None = field(default=None, repr=False)
 
     @property
