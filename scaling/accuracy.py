@@ -105,15 +105,15 @@ def run_variant(v: dict, n: int, seeds, folder: str, stop) -> None:
 def seed_records(folder: str, seeds) -> dict:
     """seed -> the summary's few keys, {"error": ...} for a seed that raised, or None when not finished
     (the ensemble's own reading of a seed folder; nothing is written)."""
-    from granfail.ensemble import ERROR_FILE, _read_json, seed_folder, seed_state
+    from granfail.ensemble import ERROR_FILE, read_json, seed_folder, seed_state
     out = {}
     for s in seeds:
         d = seed_folder(folder, s)
         state = seed_state(d)
         if state == "failed":
-            out[s] = {"error": (_read_json(os.path.join(d, ERROR_FILE)) or {}).get("error", "see error.json")}
+            out[s] = {"error": (read_json(os.path.join(d, ERROR_FILE)) or {}).get("error", "see error.json")}
         elif state == "done":
-            summ = _read_json(os.path.join(d, "summary.json"))
+            summ = read_json(os.path.join(d, "summary.json"))
             out[s] = {k: summ.get(k) for k in ("failure_detected", "stopped_because", "R_failure", "R_trigger",
                                                "trigger_mechanism", "trigger_reason", "t_trigger", "failure_time", "dt",
                                                "loading_rate", "prepared_box", "steps")}

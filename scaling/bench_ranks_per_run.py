@@ -2,7 +2,7 @@
 
     .venv/bin/python scaling/bench_ranks_per_run.py probe [--n 16384] [--kind near_failure] [--repeat 3]
     timeout 3600 mpirun -n 2 .venv/bin/python scaling/bench_ranks_per_run.py probe [...]
-    .venv/bin/python scaling/bench_ranks_per_run.py ensemble [--n 64] [--seeds 4] [--t-max 100] [--repeat 3]
+    .venv/bin/python scaling/bench_ranks_per_run.py ensemble [--n 64] [--seeds 8] [--t-max 0] [--repeat 3]
 
 ``probe``: the unit of the trigger analysis of a large packing, one probe
 with its spectrum (:func:`granfail.trigger.probe.probe_state`: k and k_geo
@@ -17,8 +17,11 @@ with this one. The null counts, sigma_min and the v_th forms are kept, to
 compare the ranks.
 
 ``ensemble``: the throughput (seeds per hour) of ``granfail ensemble`` on one
-process and under ``mpirun -n 2`` (one rank per seed), on short seeds that
+process and under ``mpirun -n 2`` (one rank per seed, handed out as the
+ranks free up): by default on whole seeds (preparation, loading to failure,
+trigger analysis and figures, as a study runs them), or on short seeds that
 stop at ``--t-max`` (no failure, so no trigger analysis: the DEM alone).
+The two rank counts alternate within each repeat.
 
 Each repeat's wall time, the median, the CPU time of the processes, and the
 load average before and after (the machine may be shared) go to
@@ -102,10 +105,13 @@ def _ensemble_once(ranks: int, args, base: str) -> tuple[float, float]:
     out = os.path.join(base, f"r{ranks}")
     shutil.rmtree(out, ignore_errors=True)
     cmd = [sys.executable, "-m", "granfail", "ensemble", "--n", str(args.n), "--seeds", f"0-{args.seeds - 1}",
-           "--out", out, "--set", f"loading.t_max={args.t_max}", "--quiet"]
+           "--out", out, "--quiet"]
+    if args.t_max > 0:  # short seeds: the DEM alone; 0: whole seeds, to failure and through the trigger analysis
+        cmd += ["--set", f"loading.t_max={args.t_max}"]
     if ranks > 1:
         cmd = ["mpirun", "-n", str(ranks)] + cmd
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    # one BLAS thread per process, as the job scripts set it: two threads per rank on two cores oversubscribe
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OPENBLAS_NUM_THREADS="1")
     c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, env=env, cwd=ROOT, timeout=3600)
@@ -118,17 +124,20 @@ def bench_ensemble(args) -> None:
     base = tempfile.mkdtemp(prefix="bench_rpr_")
     res = {"n": args.n, "seeds": args.seeds, "t_max": args.t_max, "load_before": _load(),
            "host_cpus": os.cpu_count(), "when": time.strftime("%Y-%m-%d %H:%M")}
+    walls: dict = {1: [], 2: []}
+    cpus: dict = {1: [], 2: []}
     try:
-        for ranks in (1, 2):
-            walls, cpus = [], []
-            for _ in range(args.repeat):
+        # 1 and 2 ranks alternate, so that a change of the machine's load falls on both alike
+        for _ in range(args.repeat):
+            for ranks in (1, 2):
                 w, c = _ensemble_once(ranks, args, base)
-                walls.append(w)
-                cpus.append(c)
+                walls[ranks].append(w)
+                cpus[ranks].append(c)
                 print(f"ensemble N = {args.n}, {args.seeds} seeds on {ranks} rank(s): {w:.1f} s", file=sys.stderr,
                       flush=True)
-            med = statistics.median(walls)
-            res[f"{ranks}ranks"] = {"walls_s": walls, "median_s": med, "cpu_s": cpus,
+        for ranks in (1, 2):
+            med = statistics.median(walls[ranks])
+            res[f"{ranks}ranks"] = {"walls_s": walls[ranks], "median_s": med, "cpu_s": cpus[ranks],
                                     "seeds_per_hour": 3600 * args.seeds / med}
     finally:
         shutil.rmtree(base, ignore_errors=True)
@@ -147,8 +156,10 @@ def main(argv=None) -> int:
     a.add_argument("--repeat", type=int, default=3)
     b = sub.add_parser("ensemble", help="granfail ensemble on 1 process and on mpirun -n 2")
     b.add_argument("--n", type=int, default=64)
-    b.add_argument("--seeds", type=int, default=4)
-    b.add_argument("--t-max", type=float, default=100.0)
+    b.add_argument("--seeds", type=int, default=8)
+    b.add_argument("--t-max", type=float, default=0.0,
+                   help="stop each seed's loading at this time (the DEM alone); 0 (default): whole seeds, to "
+                        "failure and through the trigger analysis, as a study runs them")
     b.add_argument("--repeat", type=int, default=3)
     for q in (a, b):
         q.add_argument("--json", default=str(DEFAULT_JSON), metavar="PATH")

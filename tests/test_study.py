@@ -186,7 +186,7 @@ def test_the_scaling_study_adopts_the_folders_of_granfail_ensemble_with_the_defa
     or the study would refuse those folders as another configuration."""
     st = S.read_study(os.path.join(ROOT, "jobs", "studies", "scaling.toml"))
     expect = {128: (5000, 20, 1), 256: (6000, 20, 1), 512: (7000, 20, 1), 1024: (8000, 20, 1),
-              4096: (9000, 8, 2), 16384: (10000, 2, 2)}
+              4096: (9000, 8, 1), 16384: (10000, 2, 1)}
     assert {e.n: (e.seeds[0], len(e.seeds), e.ranks_per_run) for e in st.ensembles} == expect
     for e in st.ensembles:
         assert e.seeds == tuple(range(e.seeds[0], e.seeds[0] + len(e.seeds)))

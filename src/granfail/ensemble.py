@@ -153,7 +153,9 @@ def seed_folder(out: str, seed: int) -> str:
     return os.path.join(out, f"seed-{seed:06d}")
 
 
-def _read_json(path: str):
+def read_json(path: str):
+    """The JSON document at ``path``, or None if it is absent or unreadable (a seed's files are
+    judged by what is on disk; an unreadable one counts as not written)."""
     try:
         with open(path) as fh:
             return json.load(fh)
@@ -169,7 +171,7 @@ def seed_state(folder: str) -> str:
     from .api import SUMMARY_NAME
     if os.path.exists(os.path.join(folder, ERROR_FILE)):
         return "failed"
-    s = _read_json(os.path.join(folder, SUMMARY_NAME))
+    s = read_json(os.path.join(folder, SUMMARY_NAME))
     if isinstance(s, dict):
         if "trigger_mechanism" in s or s.get("failure_detected") is False:
             return "done"
@@ -198,7 +200,7 @@ def _dem(cfg: EnsembleConfig, seed: int, folder: str, interrupt) -> dict:
     from .jsonio import write_json_atomic
     run_path = os.path.join(folder, "run.h5")
     summary_path = os.path.join(folder, SUMMARY_NAME)
-    summary = _read_json(summary_path)
+    summary = read_json(summary_path)
     if isinstance(summary, dict):
         return summary
     resumable = os.path.exists(run_path)
@@ -239,7 +241,7 @@ def _trigger(folder: str, summary: dict, probes=None, options=None) -> dict:
     if probes is not None:
         kw["comm"] = probes
     trigger_run(folder, **kw)
-    return _read_json(os.path.join(folder, SUMMARY_NAME)) or summary
+    return read_json(os.path.join(folder, SUMMARY_NAME)) or summary
 
 
 def _record_error(folder: str, seed: int, rank: int, exc: BaseException) -> str:
@@ -247,7 +249,7 @@ def _record_error(folder: str, seed: int, rank: int, exc: BaseException) -> str:
     line = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}".rstrip(": ")
     write_json_atomic(os.path.join(folder, ERROR_FILE), {
         "seed": seed, "error": line, "traceback": traceback.format_exc(), "rank": rank,
-        "host": socket.gethostname(), "time": _now()})
+        "host": socket.gethostname(), "time": now()})
     return line
 
 
@@ -317,9 +319,7 @@ class EnsembleReport:
 
     @property
     def exit_status(self) -> int:
-        if self.interrupted_by is not None:
-            return 128 + int(self.interrupted_by)
-        return 1 if (self.failed or self.missing) else 0
+        return exit_status(self.interrupted_by, complete=not (self.failed or self.missing))
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -327,12 +327,21 @@ class EnsembleReport:
         return d
 
 
-def _now() -> str:
+def exit_status(interrupted_by: int | None, complete: bool) -> int:
+    """The process status of an ensemble or a study: 128 + the signal that stopped it (the shell's
+    convention, so a batch system sees the wall-time kill), else 0 when every seed is done, else 1."""
+    if interrupted_by is not None:
+        return 128 + int(interrupted_by)
+    return 0 if complete else 1
+
+
+def now() -> str:
+    """Local time to the second, ISO 8601, for the reports' started / finished fields."""
     return datetime.datetime.now().isoformat(timespec="seconds")
 
 
-def _tally(rep: EnsembleReport) -> None:
-    """done / failed / missing from what is on disk now."""
+def tally(rep: EnsembleReport) -> None:
+    """Fill ``rep``'s done / failed / missing / untriggered from what is on disk now."""
     rep.done, rep.failed, rep.missing, rep.untriggered = [], [], [], []
     for seed in rep.seeds:
         folder = seed_folder(rep.out, seed)
@@ -342,7 +351,7 @@ def _tally(rep: EnsembleReport) -> None:
             if state == "untriggered":
                 rep.untriggered.append(seed)
         elif state == "failed":
-            e = _read_json(os.path.join(folder, ERROR_FILE)) or {}
+            e = read_json(os.path.join(folder, ERROR_FILE)) or {}
             rep.failed.append({"seed": seed, "error": str(e.get("error", "see error.json"))})
         else:
             rep.missing.append(seed)
@@ -358,7 +367,7 @@ def _prepare_folder(cfg: EnsembleConfig, out: str, overwrite: bool) -> None:
     except OSError as e:
         raise EnsembleError(f"--out {out}: cannot create the folder ({e.strerror})") from None
     path = os.path.join(out, ENSEMBLE_FILE)
-    old = _read_json(path) if os.path.exists(path) else None
+    old = read_json(path) if os.path.exists(path) else None
     if os.path.exists(path) and not isinstance(old, dict):
         raise EnsembleError(f"{path}: unreadable; remove it or choose another --out")
     if old is not None and (old.get("config") or {}).get("given") != cfg.given:
@@ -378,7 +387,7 @@ def _prepare_folder(cfg: EnsembleConfig, out: str, overwrite: bool) -> None:
                                     "cannot --overwrite while it runs") from None
     try:
         write_json_atomic(path, {"format": FORMAT, "format_version": FORMAT_VERSION,
-                                 "config": dataclasses.asdict(cfg), "started": _now()})
+                                 "config": dataclasses.asdict(cfg), "started": now()})
     except JSONTargetError as e:
         raise EnsembleError(f"--out {out}: {e}") from None
 
@@ -408,12 +417,12 @@ class _Progress:
     def __call__(self, r: SeedResult) -> None:
         if self.quiet or r.status in ("skipped", "busy"):
             return
-        now = self._finished()
+        finished = self._finished()
         total = len(self.rep.seeds)
-        rate = (now - self.start) / max(time.perf_counter() - self.t0, 1e-9)
-        left = f", about {_duration((total - now) / rate)} left" if rate > 0 and now < total else ""
+        rate = (finished - self.start) / max(time.perf_counter() - self.t0, 1e-9)
+        left = f", about {_duration((total - finished) / rate)} left" if rate > 0 and finished < total else ""
         print(f"granfail ensemble: seed {r.seed} {r.status} ({r.message}; {r.wall_time:.1f} s); "
-              f"{now}/{total} seeds finished{left}", file=sys.stderr, flush=True)
+              f"{finished}/{total} seeds finished{left}", file=sys.stderr, flush=True)
 
 
 def _duration(s: float) -> str:
@@ -456,7 +465,7 @@ def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, 
     rank, size = (comm.Get_rank(), comm.Get_size()) if comm is not None else (0, 1)
     check_ranks_per_run(ranks_per_run, size)
     rep = EnsembleReport(out=out, config=cfg, seeds=list(seeds), ranks=size, ranks_per_run=ranks_per_run,
-                         started=_now())
+                         started=now())
     error = None
     if rank == 0:
         try:
@@ -499,8 +508,8 @@ def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, 
     if rank == 0:
         rep.ran = _one_per_seed(mine)
         rep.interrupted_by = int(signal_seen) if signal_seen is not None else None
-        _tally(rep)
-        rep.finished = _now()
+        tally(rep)
+        rep.finished = now()
         from .jsonio import write_json_atomic
         write_json_atomic(os.path.join(out, ENSEMBLE_FILE), rep.to_dict())
     if comm is not None:
@@ -539,13 +548,14 @@ def _print_report(rep: EnsembleReport) -> None:
     if rep.failed:
         lines.append(f"  failed: {failed}")
     if rep.missing:
-        lines.append(f"  missing: {_ranges(rep.missing)}")
+        lines.append(f"  missing: {format_seeds(rep.missing)}")
     if rep.untriggered:
-        lines.append(f"  without the trigger analysis: {_ranges(rep.untriggered)}")
+        lines.append(f"  without the trigger analysis: {format_seeds(rep.untriggered)}")
     print("\n".join(lines), file=sys.stderr)
 
 
-def _ranges(seeds: list) -> str:
+def format_seeds(seeds: list) -> str:
+    """Sorted seeds as ranges, the inverse of :func:`parse_seeds` (``[1, 2, 3, 7]`` -> ``"1-3,7"``)."""
     out, k = [], 0
     while k < len(seeds):
         j = k

@@ -250,7 +250,7 @@ def read_study(path: str, out: str | None = None) -> Study:
 
 def _tally(folder: str, seeds):
     """The ensemble's done / failed / missing / untriggered seeds, as on disk now."""
-    from .ensemble import EnsembleReport, _tally as tally
+    from .ensemble import EnsembleReport, tally
     rep = EnsembleReport(out=folder, config=None, seeds=list(seeds))
     tally(rep)
     return rep
@@ -260,7 +260,7 @@ def _check_folder(study: Study, ens: StudyEnsemble) -> str:
     """Refuse (before any work) an N folder that holds another configuration;
     ``new``, or ``existing`` (same configuration: made by granfail ensemble or an
     earlier run of the study, resumed)."""
-    from .ensemble import ENSEMBLE_FILE, _read_json
+    from .ensemble import ENSEMBLE_FILE, read_json
     folder = os.path.join(study.out, ens.folder)
     for path in (study.out, folder):
         if os.path.exists(path) and not os.path.isdir(path):
@@ -268,7 +268,7 @@ def _check_folder(study: Study, ens: StudyEnsemble) -> str:
     path = os.path.join(folder, ENSEMBLE_FILE)
     if not os.path.exists(path):
         return "new"
-    old = _read_json(path)
+    old = read_json(path)
     if not isinstance(old, dict):
         raise StudyError(f"{path}: unreadable; remove it or choose another --out")
     given = (old.get("config") or {}).get("given")
@@ -347,9 +347,8 @@ class StudyReport:
 
     @property
     def exit_status(self) -> int:
-        if self.interrupted_by is not None:
-            return 128 + int(self.interrupted_by)
-        return 0 if all(e.done == e.n_seeds for e in self.ensembles) else 1
+        from .ensemble import exit_status
+        return exit_status(self.interrupted_by, complete=all(e.done == e.n_seeds for e in self.ensembles))
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -359,12 +358,12 @@ class StudyReport:
 
 def _outcome(study: Study, ens: StudyEnsemble, old: dict) -> EnsembleOutcome:
     """The N's counts now; the timing of the last invocation that ran it (from the previous study.json)."""
-    from .ensemble import _ranges
+    from .ensemble import format_seeds
     t = _tally(os.path.join(study.out, ens.folder), ens.seeds)
     o = EnsembleOutcome(n=ens.n, folder=ens.folder, seeds=ens.seeds_text, n_seeds=len(ens.seeds),
                         ranks_per_run=ens.ranks_per_run, done=len(t.done), failed=len(t.failed),
                         missing=len(t.missing), untriggered=len(t.untriggered), failed_seeds=t.failed,
-                        missing_seeds=_ranges(t.missing))
+                        missing_seeds=format_seeds(t.missing))
     prev = old.get(ens.n) or {}
     if prev.get("seeds") == ens.seeds_text:
         o.processes, o.wall_time, o.finished = prev.get("processes"), prev.get("wall_time"), prev.get("finished")
@@ -374,8 +373,8 @@ def _outcome(study: Study, ens: StudyEnsemble, old: dict) -> EnsembleOutcome:
 
 
 def _previous(out: str) -> dict:
-    from .ensemble import _read_json
-    d = _read_json(os.path.join(out, STUDY_FILE))
+    from .ensemble import read_json
+    d = read_json(os.path.join(out, STUDY_FILE))
     rows = d.get("ensembles") if isinstance(d, dict) else None
     return {r.get("n"): r for r in rows if isinstance(r, dict)} if isinstance(rows, list) else {}
 
@@ -438,7 +437,7 @@ def run_study(study: Study, only_n=None, comm=None, interrupt=None, quiet: bool 
     """Run the study's ensembles (those of ``only_n``, or all) in order into
     ``study.out`` (see the module doc); every rank of ``comm`` returns the
     same report, which covers every N of the study."""
-    from .ensemble import _now, run_ensemble
+    from .ensemble import now, run_ensemble
     from .jsonio import write_json_atomic
     rank, size = (comm.Get_rank(), comm.Get_size()) if comm is not None else (0, 1)
     error, chosen = None, ()
@@ -454,7 +453,7 @@ def run_study(study: Study, only_n=None, comm=None, interrupt=None, quiet: bool 
         error = comm.bcast(error, root=0)
     if error is not None:
         raise StudyError(error)
-    started, ran, signal_seen = _now(), {}, None
+    started, ran, signal_seen = now(), {}, None
     with solver_options(study.solver):
         for ens in chosen:
             signal_seen = _stop_signal(comm, interrupt)
@@ -478,13 +477,13 @@ def run_study(study: Study, only_n=None, comm=None, interrupt=None, quiet: bool 
         for ens in study.ensembles:
             o = _outcome(study, ens, old)
             if ens.n in ran:
-                o.ran, o.processes, o.finished = True, size, _now()
+                o.ran, o.processes, o.finished = True, size, now()
                 o.wall_time = round(ran[ens.n][0], 3)
                 o.status = ("interrupted" if ran[ens.n][1] is not None else
                             "done" if o.done == o.n_seeds else "incomplete")
             rows.append(o)
         report = StudyReport(study=study.path, out=study.out, processes=size, solver=dict(study.solver),
-                             ensembles=rows, study_text=study.text, started=started, finished=_now(),
+                             ensembles=rows, study_text=study.text, started=started, finished=now(),
                              interrupted_by=int(signal_seen) if signal_seen else None)
         os.makedirs(study.out, exist_ok=True)
         write_json_atomic(os.path.join(study.out, STUDY_FILE), report.to_dict())
