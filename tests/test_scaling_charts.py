@@ -62,3 +62,28 @@ def test_import_copies_the_summaries_and_not_the_run_files(tmp_path):
     assert SC.import_summaries(str(tmp_path / "study"), str(dest)) == 1
     assert json.loads((dest / "n32" / "seed-000005" / "summary.json").read_text())["seed"] == 5
     assert not (dest / "n32" / "seed-000005" / "run.h5").exists()
+
+
+def test_ranks_chart_reads_the_benchmarks_and_says_what_is_missing(tmp_path):
+    """scaling/ranks_chart.py: medians and ratios of fake 1/2-rank results; a missing input is named."""
+    import ranks_chart as RC
+    ens = {"n": 64, "seeds": 8, "t_max": 0.0, "load_before": [0.1, 0.2, 0.3],
+           "1ranks": {"walls_s": [100.0, 120.0, 80.0]}, "2ranks": {"walls_s": [60.0, 50.0, 70.0]}}
+    (tmp_path / "ranks_per_run.json").write_text(json.dumps({"ensemble": ens}))
+    data = RC.gather(str(tmp_path))
+    t = data["throughput"]
+    assert t["median"][1] == pytest.approx(3600 * 8 / 100.0) and t["median"][2] == pytest.approx(3600 * 8 / 60.0)
+    md = RC.markdown(data)
+    assert "1.67x" in md and "0.1, 0.2, 0.3" in md
+    assert "probe_1ranks" in md and "svd_n65536_lu_1rank.json" in md  # named as missing, not left out silently
+    svd = {"cases": [{"kind": "prepared", "lu_times": [2.0, 3.0, 2.5],
+                      "methods": {"auto": {"status": "ok", "times": [9.0, 8.0, 10.0]}}}]}
+    (tmp_path / "svd_n65536_lu_1rank.json").write_text(json.dumps(svd))
+    svd["cases"][0]["methods"]["auto"]["times"] = [12.0]
+    (tmp_path / "svd_n65536_lu_2ranks.json").write_text(json.dumps(svd))
+    data = RC.gather(str(tmp_path))
+    (row,) = data["analyses"]
+    assert row["s"] == {1: 9.0, 2: 12.0} and row["lu_s"] == {1: 2.5, 2: 2.5}
+    assert "0.75x (slower)" in RC.markdown(data)
+    assert RC.main(["--results", str(tmp_path), "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "scaling_ranks.png").stat().st_size > 0 and (tmp_path / "scaling_ranks.md").exists()

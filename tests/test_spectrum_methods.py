@@ -167,3 +167,37 @@ def test_mat_solve_transpose_is_the_transposed_block_solve():
     assert np.abs(a @ Y - X).max() <= tol * np.abs(Y).max()
     ksp.destroy()
     A.destroy()
+
+
+@pytest.fixture(scope="module")
+def known_symmetric(known):
+    """``A^T A`` of the known matrix: symmetric, semi-definite, integer (exact), the same null space Z."""
+    a, Z, _, _ = known
+    s = (a.T @ a).tocsr()
+    dense = s.toarray()
+    assert np.array_equal(dense, dense.T) and abs(dense).max() < 2 ** 52
+    assert np.array_equal(dense @ Z, np.zeros_like(Z))
+    sv = np.linalg.svd(dense, compute_uv=False)
+    ref = dense_singular_triplets(dense, NSV)
+    assert ref.null_dim == D and np.sort(sv)[D] > 1e3 * ref.null_rtol * sv[0]
+    return s, Z, sv, ref
+
+
+@pytest.mark.parametrize("ldlt", ["true", "false"])
+def test_lu_pinv_on_a_symmetric_matrix_factored_as_ldlt_or_lu(known_symmetric, ldlt):
+    """A symmetric A is factored as L D L^T by default (half the factor storage), or as LU on request;
+    either meets the same bounds, and a nonsymmetric A is factored as LU whatever the option says."""
+    from test_spectrum import petsc_options
+    a, Z, sv, ref = known_symmetric
+    with petsc_options(granfail_svd_pinv_ldlt=ldlt):
+        res = smallest_singular_triplets(to_mat(a), NSV, method="lu_pinv")
+    assert res.details["factorisation"] == ("ldlt" if ldlt == "true" else "lu")
+    check_result(a, Z, sv, ref, res)
+
+
+def test_lu_pinv_factors_a_nonsymmetric_matrix_as_lu(known):
+    from test_spectrum import petsc_options
+    a, Z, sv, ref = known
+    with petsc_options(granfail_svd_pinv_ldlt="true"):
+        res = smallest_singular_triplets(to_mat(a), NSV, method="lu_pinv")
+    assert res.details["factorisation"] == "lu"

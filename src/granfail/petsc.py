@@ -296,9 +296,15 @@ def mumps_null_pivot_detection(pc, rtol: float):
     return F
 
 
-def mumps_lu(A, prefix: str, null_rtol: float, opts=None):
+def mumps_lu(A, prefix: str, null_rtol: float, opts=None, symmetric: bool = False):
     """A KSP (preonly, MUMPS LU of A, null pivots detected) under ``prefix``, configured, not yet set up.
 
+    ``symmetric``: A is symmetric (the caller has checked it, e.g. with
+    :func:`is_symmetric`), and MUMPS factors it as L D L^T instead (PETSc's
+    Cholesky with MUMPS on an AIJ matrix is MUMPS's SYM = 2, symmetric
+    indefinite with pivoting, from A's upper triangle): half the factor
+    storage, so half the memory traffic of every solve, and no numerical
+    requirement beyond symmetry (k is only semi-definite: it has null pivots).
     ``opts`` (a :class:`granfail._petsc.SolverOptions`) is inserted into the
     database while the KSP reads it. Returns (ksp, factor Mat).
     """
@@ -308,7 +314,7 @@ def mumps_lu(A, prefix: str, null_rtol: float, opts=None):
     ksp.setType(PETSc.KSP.Type.PREONLY)
     ksp.setOptionsPrefix(prefix)
     pc = ksp.getPC()
-    pc.setType(PETSc.PC.Type.LU)
+    pc.setType(PETSc.PC.Type.CHOLESKY if symmetric else PETSc.PC.Type.LU)
     pc.setFactorSolverType("mumps")
     F = mumps_null_pivot_detection(pc, null_rtol)
     if opts is None:

@@ -27,7 +27,9 @@ class LuPinv(SubspaceMethod):
 
     1. LU of A with null-pivot detection (ICNTL(24) = 1, CNTL(3) =
        ``mumps_null_rtol``, options under ``<prefix>pinv_``): G = inverse of
-       the fixed factorisation.
+       the fixed factorisation. A symmetric A is factored as L D L^T
+       (MUMPS SYM = 2; ``<prefix>pinv_ldlt false`` for LU): half the factor
+       storage and the same null pivots.
     2. Check ``|A G A x - A x| <= 1e-6 |A x|`` for a random x: G must be a
        generalised inverse, which fails when MUMPS missed a null pivot; then
        the method raises (the default method does not depend on MUMPS's count).
@@ -77,7 +79,11 @@ class LuPinv(SubspaceMethod):
                             "tol": knob(opts, "pinv_block_tol", 1e-8), "max_it": knob(opts, "pinv_block_max_it", 40)}
         if self.knobs_block["size"] < 1 or self.knobs_block["max_it"] < 1 or not self.knobs_block["tol"] > 0:
             raise SpectrumError(f"lu_pinv: -{opts.prefix}pinv_block_size and _max_it must be >= 1, _tol > 0")
-        self.ksp, self.F = mumps_lu(A, opts.prefix + "pinv_", knobs.mumps_null_rtol, opts)
+        # a symmetric A is factored as L D L^T (step 1): the same null pivots and generalised inverse,
+        # from half the factor storage (measured at N = 65536, prepared: 12.0e6 entries against 23.6e6,
+        # factorisation 2.2 s against 2.75 s)
+        self.ldlt = knob(opts, "pinv_ldlt", True) and self.symmetric
+        self.ksp, self.F = mumps_lu(A, opts.prefix + "pinv_", knobs.mumps_null_rtol, opts, symmetric=self.ldlt)
         with timer("lu"):
             self.ksp.setUp()
         self.null_dim_mumps = int(self.F.getMumpsInfog(28))
@@ -257,6 +263,7 @@ class LuPinv(SubspaceMethod):
 
     def details(self):
         out = super().details()
+        out["factorisation"] = "ldlt" if self.ldlt else "lu"
         if self.pinv_solves is not None:
             out["pinv_solves"] = self.pinv_solves
         return out
