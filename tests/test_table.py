@@ -167,3 +167,51 @@ def test_paper_values_table_ii_totals():
     for n, row in PV.MECHANISM_COUNTS.items():
         assert sum(row[m] for m in PV.MECHANISMS) == row["total"], n
     assert sum(PV.STATUS_CHANGE_KINDS.values()) == PV.MECHANISM_COUNTS[16]["total"]
+
+
+def _fisher_closed_form(a, b, c, d):
+    """Two-sided Fisher p by summing the hypergeometric tables no more likely than the observed one."""
+    n1, n2, k = a + b, c + d, a + c
+
+    def prob(x):
+        return math.comb(n1, x) * math.comb(n2, k - x) / math.comb(n1 + n2, k)
+
+    p0 = prob(a)
+    lo, hi = max(0, k - n2), min(k, n1)
+    return sum(prob(x) for x in range(lo, hi + 1) if prob(x) <= p0 * (1 + 1e-7))
+
+
+@pytest.mark.parametrize("k, n, kp, np_", [(3, 26, 4, 26), (11, 26, 14, 26), (0, 26, 3, 26), (4, 17, 12, 17),
+                                           (4, 19, 10, 19), (0, 5, 0, 7)])
+def test_fisher_p_against_the_hypergeometric_sum(k, n, kp, np_):
+    assert T.fisher_p(k, n, kp, np_) == pytest.approx(_fisher_closed_form(k, n - k, kp, np_ - kp), rel=1e-9)
+
+
+def test_welch_p_against_the_t_statistic_and_satterthwaite():
+    from scipy.stats import t as student
+    m1, s1, n1, m2, s2, n2 = 854.42, 667.16, 26, 734.0, 436.0, 26
+    v1, v2 = s1 ** 2 / n1, s2 ** 2 / n2
+    tt = (m1 - m2) / math.sqrt(v1 + v2)
+    df = (v1 + v2) ** 2 / (v1 ** 2 / (n1 - 1) + v2 ** 2 / (n2 - 1))
+    assert T.welch_p(m1, s1, n1, m2, s2, n2) == pytest.approx(2 * student.sf(abs(tt), df), rel=1e-9)
+    assert T.welch_p(1.0, 0.0, 5, 1.0, 0.0, 5) is None and T.welch_p(1.0, 1.0, 1, 2.0, 1.0, 5) is None
+
+
+def test_poisson_p_is_the_conditional_binomial_test():
+    # 0 modes in 26 packings against 5 in 26: given 5 in all, ours ~ Binomial(5, 1/2)
+    assert T.poisson_p(0, 26, 5, 26) == pytest.approx(2 * 0.5 ** 5, rel=1e-12)
+    assert T.poisson_p(0, 10, 0, 10) == 1.0
+    assert T.poisson_p(10, 20, 10, 20) == pytest.approx(1.0)
+
+
+def test_rows_carry_the_two_sample_p_values(folders):
+    g = T.tabulate([str(folders / "e16")]).groups[0]
+    ins = _row(g.mechanisms, "instability")
+    assert ins.p_value == pytest.approx(T.fisher_p(ins.count, ins.total, 8, 26))
+    assert _row(g.mechanisms, "unclassified").p_value is None  # no paper value
+    t = _row(g.scalars, "t_trigger")
+    assert t.p_test == "welch" and t.p_value == pytest.approx(T.welch_p(t.mean, t.sd, t.used, 734, 436, 26))
+    before = _row(g.null_modes, "before")  # counts per packing, no spread in the paper: Poisson
+    assert before.p_test == "poisson"
+    assert before.p_value == pytest.approx(T.poisson_p(0, before.used, round(0.19 * 26), 26))
+    assert _row(g.scalars, "H_initial").p_value is None  # no values, and no spread in the paper

@@ -18,6 +18,19 @@ packings by N and prints, each beside the value of the paper
 * the means and standard deviations of t_trigger, R_trigger, the initial
   hyperstatic number H, beta (observed, Eq. 28, best fit) and n_f.n_v.
 
+Beside each paper value stands the two-sided p-value of a test of "ours and
+the paper's are samples of the same population", which, unlike our interval
+alone, counts the paper's own sampling error (its ensembles are as small as
+ours): Fisher's exact test for a count (Table II, the kinds), Welch's t-test
+from the two means and standard deviations where the paper gives a spread
+(t_trigger, R_trigger, beta, Table V), and, for a mean number per packing
+given without spread (Tables III and IV), the conditional test of two
+Poisson rates (our total count is binomial given the sum of both, with
+probability n_ours / (n_ours + n_paper)), the paper's total being its mean
+times its number of packings, rounded. The paper's numbers of packings are
+those of Table II (26, 19, 17). p < 0.05 flags a difference that sampling
+alone explains only rarely.
+
 A key a summary lacks (a run without a detected failure, or one not yet
 analysed) is left out of that statistic and counted under "missing"; a
 statistic without any value reads "n/a". Standard deviations are the sample
@@ -35,7 +48,7 @@ from dataclasses import dataclass, field
 from . import paper_values as PV
 
 __all__ = ["register", "TableError", "TableReport", "GroupTable", "CountRow", "MeanRow", "collect", "tabulate",
-           "wilson_interval", "CONFIDENCE", "format_report"]
+           "wilson_interval", "fisher_p", "welch_p", "poisson_p", "CONFIDENCE", "format_report"]
 
 #: confidence level of the binomial intervals: one standard deviation of a normal
 CONFIDENCE = 0.6827
@@ -83,6 +96,7 @@ class CountRow:
     paper_total: int | None = None
     paper_fraction: float | None = None
     paper_inside: bool | None = None  # the paper's fraction lies in our interval
+    p_value: float | None = None  # Fisher's exact test, two-sided, ours against the paper's count
 
 
 @dataclass
@@ -97,6 +111,8 @@ class MeanRow:
     paper_mean: float | None = None
     paper_sd: float | None = None
     paper_source: str = ""
+    p_value: float | None = None  # two-sided, ours against the paper's (the test in ``p_test``)
+    p_test: str = ""  # "welch" (the paper gives a spread), "poisson" (a count per packing) or ""
 
 
 @dataclass
@@ -149,17 +165,51 @@ def _count_rows(values: list, names, paper: dict | None, extra_names=()) -> list
             row.paper_fraction = paper[name] / paper_total
             if lo is not None:
                 row.paper_inside = bool(lo <= row.paper_fraction <= hi)
+                row.p_value = fisher_p(k, total, row.paper_count, paper_total)
         rows.append(row)
     return rows
 
 
-def _mean_row(name: str, values: list, size: int, paper: PV.Stat | None = None) -> MeanRow:
+def fisher_p(k: int, n: int, k_paper: int, n_paper: int) -> float:
+    """Two-sided p-value of Fisher's exact test that k/n and k_paper/n_paper are one binomial fraction."""
+    from scipy.stats import fisher_exact
+    return float(fisher_exact([[k, n - k], [k_paper, n_paper - k_paper]]).pvalue)
+
+
+def welch_p(mean: float, sd: float, n: int, mean_paper: float, sd_paper: float, n_paper: int) -> float | None:
+    """Two-sided p-value of Welch's t-test from two means, sample standard deviations and sizes."""
+    from scipy.stats import ttest_ind_from_stats
+    if n < 2 or n_paper < 2 or (sd == 0 and sd_paper == 0):
+        return None
+    return float(ttest_ind_from_stats(mean, sd, n, mean_paper, sd_paper, n_paper, equal_var=False).pvalue)
+
+
+def poisson_p(total: int, n: int, total_paper: int, n_paper: int) -> float | None:
+    """Two-sided p-value that two Poisson counts, summed over n and n_paper packings, have one rate:
+    given their sum, ours is binomial with probability n / (n + n_paper)."""
+    from scipy.stats import binomtest
+    if total + total_paper == 0:
+        return 1.0
+    return float(binomtest(total, total + total_paper, n / (n + n_paper)).pvalue)
+
+
+def _mean_row(name: str, values: list, size: int, paper: PV.Stat | None = None, paper_n: int | None = None,
+              counts: bool = False) -> MeanRow:
+    """Mean and sample sd of the numbers among ``values``; beside the paper's ``paper`` (over
+    ``paper_n`` packings), the p-value of Welch's test where the paper gives a spread, else, for
+    ``counts`` (integers per packing), of the Poisson rate test."""
     xs = [x for x in (_number(v) for v in values) if x is not None]
     mean = sum(xs) / len(xs) if xs else None
     sd = math.sqrt(sum((x - mean) ** 2 for x in xs) / (len(xs) - 1)) if len(xs) > 1 else None
     row = MeanRow(name=name, mean=mean, sd=sd, used=len(xs), missing=size - len(xs))
     if paper is not None:
         row.paper_mean, row.paper_sd, row.paper_source = paper.mean, paper.sd, paper.source
+        if paper_n and xs:
+            if paper.sd is not None and sd is not None:
+                row.p_value, row.p_test = welch_p(mean, sd, len(xs), paper.mean, paper.sd, paper_n), "welch"
+            elif paper.sd is None and counts and all(x == int(x) and x >= 0 for x in xs):
+                row.p_value = poisson_p(int(sum(xs)), len(xs), int(round(paper.mean * paper_n)), paper_n)
+                row.p_test = "poisson"
     return row
 
 
@@ -183,24 +233,26 @@ def tabulate_group(n: int, summaries: list) -> GroupTable:
     g.mechanisms = _count_rows(mech, PV.MECHANISMS, PV.MECHANISM_COUNTS.get(n), extra_names=("unclassified",))
     kinds = [s["trigger_kind"] for s in summaries if isinstance(s.get("trigger_kind"), str)]
     g.kinds = _count_rows(kinds, KINDS, PV.STATUS_CHANGE_KINDS if n == 16 else None)
+    paper_n = PV.MECHANISM_COUNTS.get(n, {}).get("total")
     paper_c = {k: PV.Stat(v, None, PV.CIRCUITS_SOURCE) for k, v in PV.CIRCUITS.get(n, {}).items()}
     paper_c.update({k: PV.Stat(v, None, PV.CIRCUIT_PARITY_SOURCE) for k, v in PV.CIRCUIT_PARITY.get(n, {}).items()})
-    g.circuits = [_mean_row(k, [_sub(s, "circuits", k) for s in summaries], size, paper_c.get(k))
+    g.circuits = [_mean_row(k, [_sub(s, "circuits", k) for s in summaries], size, paper_c.get(k), paper_n, True)
                   for k in CIRCUIT_KEYS]
-    g.circuits_initial = [_mean_row(k, [_sub(s, "circuits_initial", k) for s in summaries], size, paper_c.get(k))
-                          for k in CIRCUIT_KEYS]
+    g.circuits_initial = [_mean_row(k, [_sub(s, "circuits_initial", k) for s in summaries], size, paper_c.get(k),
+                                    paper_n, True) for k in CIRCUIT_KEYS]
     paper_nm = PV.NULL_MODES.get(n, {})
     g.null_modes = [_mean_row(k, [s.get(f"null_modes_{k}") for s in summaries], size,
-                              PV.Stat(paper_nm[k], None, PV.NULL_MODES_SOURCE) if k in paper_nm else None)
+                              PV.Stat(paper_nm[k], None, PV.NULL_MODES_SOURCE) if k in paper_nm else None,
+                              paper_n, True)
                     for k in ("before", "at", "during")]
     beta_key = {"total_fit": "beta_theory", "best_fit": "beta_best_fit"}
     for fit in ("total_fit", "best_fit"):
         paper = PV.ENERGY_CONTRIBUTIONS[fit] if n == 16 else {}
-        rows = [_mean_row("beta", [s.get(beta_key[fit]) for s in summaries], size, paper.get("beta"))]
-        rows += [_mean_row(k, [_sub(s, "energy_contributions", fit, k) for s in summaries], size, paper.get(k))
-                 for k in ENERGY_KEYS]
+        rows = [_mean_row("beta", [s.get(beta_key[fit]) for s in summaries], size, paper.get("beta"), paper_n)]
+        rows += [_mean_row(k, [_sub(s, "energy_contributions", fit, k) for s in summaries], size, paper.get(k),
+                           paper_n) for k in ENERGY_KEYS]
         setattr(g, f"energy_{fit}", rows)
-    g.scalars = [_mean_row(k, [s.get(k) for s in summaries], size, PV.SCALARS.get(k) if n == 16 else None)
+    g.scalars = [_mean_row(k, [s.get(k) for s in summaries], size, PV.SCALARS.get(k) if n == 16 else None, paper_n)
                  for k in SCALAR_KEYS]
     return g
 
@@ -267,26 +319,33 @@ def _pm(mean, sd, digits=2) -> str:
     return _f(mean, digits) if sd is None else f"{_f(mean, digits)} +- {_f(sd, digits)}"
 
 
+def _p(p: float | None) -> str:
+    return "-" if p is None else (f"{p:.3f}" if p >= 0.001 else f"{p:.0e}")
+
+
 def _count_lines(title: str, rows: list, source: str) -> list:
-    out = [title, f"  {'':<14}{'ours':>8}  {'fraction [68% interval]':<26}{'paper':>8}  {'fraction':>8}  inside"]
+    out = [title, f"  {'':<14}{'ours':>8}  {'fraction [68% interval]':<26}{'paper':>8}  {'fraction':>8}  inside"
+                  f"  p (Fisher)"]
     for r in rows:
         ours = f"{r.count}/{r.total}"
         frac = "n/a" if r.fraction is None else f"{r.fraction:.2f} [{r.low:.2f}, {r.high:.2f}]"
         paper = "-" if r.paper_count is None else f"{r.paper_count}/{r.paper_total}"
         pf = "-" if r.paper_fraction is None else f"{r.paper_fraction:.2f}"
         inside = "-" if r.paper_inside is None else ("yes" if r.paper_inside else "no")
-        out.append(f"  {r.name:<14}{ours:>8}  {frac:<26}{paper:>8}  {pf:>8}  {inside}")
+        out.append(f"  {r.name:<14}{ours:>8}  {frac:<26}{paper:>8}  {pf:>8}  {inside:<6}  {_p(r.p_value)}")
     if source:
         out.append(f"  (paper: {source})")
     return out
 
 
 def _mean_lines(title: str, rows: list, digits: int = 2) -> list:
-    out = [title, f"  {'':<16}{'ours (mean +- sd)':>22}  {'used':>5} {'missing':>7}  {'paper':>16}  source"]
+    out = [title, f"  {'':<16}{'ours (mean +- sd)':>22}  {'used':>5} {'missing':>7}  {'paper':>16}  "
+                  f"{'p (test)':<16}  source"]
     for r in rows:
         paper = "-" if r.paper_mean is None else _pm(r.paper_mean, r.paper_sd, digits)
+        p = "-" if r.p_value is None else f"{_p(r.p_value)} ({r.p_test})"
         out.append(f"  {r.name:<16}{_pm(r.mean, r.sd, digits):>22}  {r.used:>5} {r.missing:>7}  {paper:>16}  "
-                   f"{r.paper_source or '-'}")
+                   f"{p:<16}  {r.paper_source or '-'}")
     return out
 
 
