@@ -17,7 +17,9 @@ Pipeline (Secs. IV-V; every threshold is a field of :class:`TriggerOptions`):
    are needed.
 4. **Classification** (:mod:`.classify`); for a trigger after which the
    packing is still stable, the later status changes of the rise are
-   probed one by one until one brings a null mode or an instability.
+   probed one by one until one brings a null mode or an instability, and
+   beyond the first ``max_later_changes`` searched by scan and bisection
+   (:mod:`.later`).
 5. **Growth rate and budget** (:mod:`.energy`, :mod:`.budget`): total and
    best fits of the fine E_kin, Eq. 28's contributions over each window.
 6. **Circuits** (Table III) of the network just before the trigger.
@@ -45,6 +47,7 @@ from ..stiffness import hyperstaticity
 from .budget import contributions
 from .classify import ClassifyCriterion, LaterChange, classify
 from .energy import best_fit, total_fit
+from .later import LaterSearch, later_changes
 from .localisation import Localisation, localise
 from .onset import OnsetCriterion, find_onset, failure_crossings, trigger_events
 from ..groups import mpi_comm
@@ -214,6 +217,7 @@ class TriggerReport:
     circuits_initial: dict = field(default_factory=dict)
     max_overlap: float = math.nan
     localisation: Localisation | None = None
+    later_search: LaterSearch = field(default_factory=LaterSearch)  # what the ambushed rule's search probed
     series: dict = field(default_factory=dict, repr=False)
     fine: dict = field(default_factory=dict, repr=False)
     budget: dict = field(default_factory=dict, repr=False)
@@ -271,7 +275,7 @@ class TriggerReport:
         d = {"status": self.status, **self.summary(), "t_failure": self.t_failure,
              "max_overlap": self.max_overlap, "replay_steps": self.replay_steps,
              "solver_ranks": self.solver_ranks, "group_probes": self.group_probes,
-             "onset": self.onset, "fits": self.fits,
+             "onset": self.onset, "fits": self.fits, "later_search": asdict(self.later_search),
              "changes": [asdict(c) for c in self.changes],
              "probes": {"before": probe(self.before), "after": probe(self.after),
                         **{f"table_{k}": probe(v) for k, v in self.table.items()}},
@@ -405,9 +409,11 @@ class _Analysis:
         if m.mechanism == "unclassified" and m.reason.startswith("stable after the trigger"):
             # the rise goes on past the 100x crossing: look for the second change up to its end
             fit_end = rep.fits.get("total_fit", {}).get("t_to", onset.t_failure)
-            later = self.later_changes(ev, te, comp, tt, max(onset.t_failure, fit_end))
+            later = self.later_changes(ev, te, comp, tt, max(onset.t_failure, fit_end), rep.after, rep.later_search)
             m = classify(rep.before, rep.after, during, overlaps, later, exponential_rate=rep.beta_total_fit,
                          criterion=o.rules)
+            if m.mechanism == "unclassified" or rep.later_search.found >= 0:
+                m.reason += rep.later_search.describe()
         rep.mechanism, rep.reason, rep.max_overlap = m.mechanism, rep.reason + m.reason, m.max_overlap
         rep.localisation = localise(rep.after, after_state, s_p, rep.mechanism, rep.changes[0] if rep.changes else None)
         if m.second_event >= 0:
@@ -480,20 +486,26 @@ class _Analysis:
         states = self.replay.states_at(steps)
         return [self.probe(s) for s in states], [overlap_with(after, s) for s in states]
 
-    def later_changes(self, ev, te, comp, t_trigger, t_failure):
-        """The status changes after the trigger up to failure, probed for the
-        ambushed rule one at a time as the rule asks for them (a generator:
-        the rule stops at the first that decides, so the later ones cost
-        nothing)."""
+    def later_changes(self, ev, te, comp, t_trigger, t_failure, reference: Probe, search: LaterSearch):
+        """The status changes after the trigger up to failure for the ambushed rule, as the rule asks
+        for them (a generator, :func:`.later.later_changes`: the first ``max_later_changes`` one by
+        one, then the search of the rest; the rule stops at the first that decides)."""
         o = self.o
         idx = [k for k in np.nonzero((te > t_trigger) & (te <= t_failure))[0] if k not in comp]
-        for k in sorted(idx, key=lambda k: (int(ev.step[k]), k))[:o.rules.max_later_changes]:
+
+        def examine(k):
             step = int(ev.step[k])
             before = self.probe(self.replay.state_at(step - 1), spectrum=True)
             after = self.probe(self.replay.state_at(step), spectrum=True)
             during, overlaps = self.follow(after, step, points=5)
-            yield LaterChange(event=int(k), before=before, after=after, during=during, overlaps=overlaps,
-                              early_rate=_log_rate(self.t, self.e, t_trigger, float(te[k])))
+            return LaterChange(event=int(k), before=before, after=after, during=during, overlaps=overlaps,
+                               early_rate=_log_rate(self.t, self.e, t_trigger, float(te[k])))
+
+        def probe_after(k):
+            return self.probe(self.replay.state_at(int(ev.step[k])), spectrum=True)
+
+        return later_changes(sorted(idx, key=lambda k: (int(ev.step[k]), k)), examine, probe_after, reference,
+                             o.rules.max_later_changes, o.rules.later_scan, search)
 
     def fit(self, rep: TriggerReport) -> None:
         """Total fit, then the best fit searched in the later part of the

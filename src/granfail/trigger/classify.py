@@ -68,6 +68,7 @@ class ClassifyCriterion:
     follow_fraction: float = 0.5
     slow_rise_factor: float = 1.0
     max_later_changes: int = 40
+    later_scan: int = 8
 
     def __post_init__(self):
         for k in ("follow_time", "slow_rise_factor", "overlap_min", "follow_fraction"):
@@ -76,6 +77,7 @@ class ClassifyCriterion:
             if not getattr(self, k) <= 1:
                 raise ParameterError(f"{k}={getattr(self, k)!r}: must be in (0, 1]")
         check_int("max_later_changes", self.max_later_changes, minimum=0)
+        check_int("later_scan", self.later_scan, minimum=0)
 
 
 @dataclass
