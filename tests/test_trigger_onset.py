@@ -123,11 +123,31 @@ def test_no_failure():
 def test_slow_rise_never_returns_to_background_within_the_gap():
     # beta = 1: E stays above 2x background for ln(50) ~ 3.9 units before failure
     t, e = failure_series(beta=1.0, rise=8.0, t_end=45.0)
-    o = find_onset(t, e)
+    fixed = dataclasses.replace(C, max_background_gap=C.background_gap)   # no widening of the gap
+    o = find_onset(t, e, fixed)
     assert o.status == "no-return" and math.isnan(o.t_onset) and not math.isnan(o.t_failure)
-    o = find_onset(t, e, dataclasses.replace(C, background_gap=6.0))
-    # the rise is slow (0.01 per sample against noise 0.1): the onset lies near t_cross
-    assert o.ok and T_ON - 0.1 <= o.t_onset <= o.t_cross <= T_ON + math.log(2) + 0.4
+    for crit, gap in ((dataclasses.replace(C, background_gap=6.0), 6.0), (C, 4.0)):
+        # a gap of 6 given, or the default 2 doubled once (2 is too short, 4 is not)
+        o = find_onset(t, e, crit)
+        # the rise is slow (0.01 per sample against noise 0.1): the onset lies near t_cross
+        assert o.ok and o.criterion.background_gap == gap
+        assert T_ON - 0.1 <= o.t_onset <= o.t_cross <= T_ON + math.log(2) + 0.4
+    # a rise longer than the widest gap (above 2x background for ln(50) / 0.5 ~ 7.8 units): no-return
+    t, e = failure_series(beta=0.5, rise=20.0, t_end=60.0)
+    o = find_onset(t, e, dataclasses.replace(C, max_background_gap=4.0))
+    assert o.status == "no-return" and o.criterion.background_gap == 4.0
+
+
+def test_a_quick_rise_keeps_the_default_gap():
+    t, e = failure_series()
+    o = find_onset(t, e)
+    assert o.ok and o.criterion.background_gap == C.background_gap
+
+
+def test_max_background_gap_is_validated():
+    from granfail.params import ParameterError
+    with pytest.raises((ParameterError, ValueError), match="max_background_gap"):
+        OnsetCriterion(max_background_gap=0.0)
 
 
 def test_rise_rate_and_failure_hint():

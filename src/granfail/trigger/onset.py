@@ -23,7 +23,14 @@ Onset (:func:`find_onset`), on a finely sampled series ``(t, E_kin)``:
    after it is uninterrupted, so a bump that came back to the background
    earlier (a stiffness transition, Sec. IV E, Fig. 8) is left behind. The
    walk does not go further back than the end of the background window; if
-   E_kin stays above the level over the whole gap, status ``"no-return"``.
+   E_kin stays above the level over the whole gap, the gap is doubled (the
+   background window moves back with it) and steps 1-2 are redone, up to
+   ``max_background_gap``: a large packing creeps into failure over several
+   time units, its E_kin rising slowly and unevenly before the exponential
+   phase (N = 512: from about 1e-8 to 1e-6 over 4 time units), so the rise
+   to failure starts before the default gap. If E_kin stays above the level
+   over the widest gap too, status ``"no-return"``. The gap used is the
+   ``background_gap`` of the Onset's criterion.
 3. *Start of the rise.* From ``t_cross`` the walk continues back over the
    samples that still rise at a logarithmic rate of at least ``rise_rate``
    per time unit; where the rise stops is ``t_onset``. On smooth simulation
@@ -59,7 +66,7 @@ loading: subtract the loading start time).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -83,6 +90,7 @@ class OnsetCriterion:
     background_factor: float = 2.0
     rise_rate: float = 2.0
     min_background_points: int = 5
+    max_background_gap: float = 16.0
     lag: float = 0.0
     compound_window: float = 0.05
     max_iterations: int = 20
@@ -102,6 +110,7 @@ class OnsetCriterion:
             raise ValueError(f"failure_factor={self.failure_factor!r}: must be finite and > background_factor")
         for k in ("min_background_points", "max_iterations"):
             check_int(k, getattr(self, k), minimum=1)
+        check_real("max_background_gap", self.max_background_gap, positive=True)
 
 
 @dataclass(frozen=True)
@@ -200,13 +209,23 @@ def find_onset(t, ekin, criterion: OnsetCriterion = OnsetCriterion(), t_failure:
     staircase, Sec. V H). Raises ``ValueError`` only for malformed input or
     a series too short to measure a background.
     """
-    c = criterion
     t, e = _series(t, ekin)
     if t_max is not None:
         keep = t <= t_max
         t, e = t[keep], e[keep]
     if t.size == 0:
         raise ValueError("empty series")
+    c = criterion
+    while True:  # step 2's widening of the gap
+        o = _onset(t, e, c, t_failure)
+        wider = 2 * c.background_gap
+        if o.status != "no-return" or wider > criterion.max_background_gap:
+            return o
+        c = replace(c, background_gap=wider)
+
+
+def _onset(t, e, c: OnsetCriterion, t_failure: float | None) -> Onset:
+    """Steps 1-3 of the module docstring for one background gap."""
     k_peak = int(np.argmax(e))
     t_ref = float(t_failure) if t_failure is not None else float(t[k_peak])
     nan = float("nan")
