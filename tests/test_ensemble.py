@@ -157,10 +157,10 @@ def test_trigger_run_is_called_for_a_failed_run_without_it(tmp_path, monkeypatch
     folder = tmp_path / "seed-000000"
     folder.mkdir()
     (folder / "summary.json").write_text(json.dumps({"n": 16, "seed": 0, "failure_detected": True}))
-    assert E.seed_state(str(folder)) == "untriggered"
+    assert E.seed_state(str(folder)) == "partial"  # the analysis is still to do (or was interrupted)
     calls = []
 
-    def fake_trigger_run(path):
+    def fake_trigger_run(path, interrupt=None):
         calls.append(path)
         s = json.loads((folder / "summary.json").read_text())
         s["trigger_mechanism"] = "instability"

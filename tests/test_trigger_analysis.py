@@ -288,3 +288,45 @@ def test_probe_sparse_path_agrees_with_lapack(failed_run):
     bound = 4 * 1e-8 * sv[0] / nonzero.min()
     for k in ("vthkvth_over_vthvth", "vthktotvth_over_vthvth"):
         assert abs(getattr(sparse, k) - getattr(dense, k)) <= bound * abs(getattr(dense, k)) + 1e-300, k
+
+
+def test_an_interrupted_analysis_writes_nothing_and_the_ensemble_redoes_it(failed_run, tmp_path):
+    """SIGTERM during the trigger analysis (a batch job's wall time): the analysis stops at the next
+    probe, the run's files are as they were, the seed counts as unfinished, and a rerun of the
+    ensemble does the analysis whole, equal to an uninterrupted one."""
+    import shutil
+    from granfail import ensemble as E
+    from granfail.trigger.analysis import TriggerInterrupted
+    out, o = failed_run
+    seed = o.summary["seed"]
+    folder = E.seed_folder(str(tmp_path), seed)
+    shutil.copytree(out, folder)
+    with open(os.path.join(folder, SUMMARY_NAME)) as fh:
+        analysed = json.load(fh)
+    dem_only = {k: v for k, v in analysed.items() if k not in SUMMARY_KEYS}
+    with open(os.path.join(folder, SUMMARY_NAME), "w") as fh:
+        json.dump(dem_only, fh)
+    os.unlink(os.path.join(folder, TRIGGER_NAME))
+    asked = []
+
+    def after_three():  # lets three probes through, then asks to stop
+        asked.append(1)
+        return len(asked) > 3
+
+    with pytest.raises(TriggerInterrupted, match="after 3 probe"):
+        trigger_run(folder, interrupt=after_three)
+    assert not os.path.exists(os.path.join(folder, TRIGGER_NAME))
+    with open(os.path.join(folder, SUMMARY_NAME)) as fh:
+        assert json.load(fh) == dem_only
+    assert E.seed_state(folder) == "partial"
+    cfg = E.make_config(16)
+    asked.clear()
+    r = E.process_seed(cfg, str(tmp_path), seed, interrupt=after_three)
+    assert r.status == "interrupted" and E.seed_state(folder) == "partial"
+    r = E.process_seed(cfg, str(tmp_path), seed)
+    assert r.status == "done" and E.seed_state(folder) == "done"
+    with open(os.path.join(folder, SUMMARY_NAME)) as fh:
+        again = json.load(fh)
+    volatile = {"trigger_analysis_time", "wall_time"}
+    assert {k: v for k, v in again.items() if k not in volatile} == \
+        {k: v for k, v in analysed.items() if k not in volatile}

@@ -63,7 +63,8 @@ def _finish(writer: RunWriter, run_path: str, t_wall: float) -> dict:
     return summary
 
 
-def trigger_run(path: str, options: TriggerOptions | None = None, progress=None, comm=None) -> TriggerReport | None:
+def trigger_run(path: str, options: TriggerOptions | None = None, progress=None, comm=None,
+                interrupt=None) -> TriggerReport | None:
     """The trigger analysis (:func:`granfail.trigger.analysis.analyse_run`) of
     the finished run at ``path`` (its folder or run.h5), written next to it:
     the full report as trigger.json, its summary keys merged into
@@ -74,16 +75,19 @@ def trigger_run(path: str, options: TriggerOptions | None = None, progress=None,
 
     ``comm`` as for analyse_run: on a communicator of several ranks the call
     is collective, its rank 0 alone reads and writes the files and returns
-    the report, the other ranks join its solves and return None."""
-    return collective(comm, lambda handle: _trigger_run(path, options, progress, handle))
+    the report, the other ranks join its solves and return None.
+    ``interrupt``: a callable asked before each probe; when it returns true
+    the analysis raises :class:`granfail.trigger.analysis.TriggerInterrupted`
+    and writes nothing (the run's files are as they were)."""
+    return collective(comm, lambda handle: _trigger_run(path, options, progress, handle, interrupt))
 
 
-def _trigger_run(path, options, progress, comm) -> TriggerReport:
+def _trigger_run(path, options, progress, comm, interrupt=None) -> TriggerReport:
     run_path = resolve_run_path(path)
     folder = os.path.dirname(os.path.abspath(run_path))
     options = TriggerOptions() if options is None else options
     try:
-        rep = analyse_run(run_path, options, progress=progress, comm=comm)
+        rep = analyse_run(run_path, options, progress=progress, comm=comm, interrupt=interrupt)
     except RuntimeError as e:
         rep = TriggerReport(status="error", reason=f"the trigger analysis failed: {e}")
     write_json_atomic(os.path.join(folder, TRIGGER_NAME), rep.to_dict())

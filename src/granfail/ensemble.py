@@ -167,7 +167,8 @@ def seed_state(folder: str) -> str:
     """``failed`` (error.json), ``done`` (summary with the trigger analysis, or no failure to analyse),
     ``untriggered`` (summary of a failed run without the trigger analysis:
     the installed granfail has no ``granfail.api.trigger_run``), ``partial``
-    (begun), or ``absent``."""
+    (begun: the DEM unfinished, or finished and its trigger analysis not yet
+    done or interrupted), or ``absent``."""
     from .api import SUMMARY_NAME
     if os.path.exists(os.path.join(folder, ERROR_FILE)):
         return "failed"
@@ -175,7 +176,9 @@ def seed_state(folder: str) -> str:
     if isinstance(s, dict):
         if "trigger_mechanism" in s or s.get("failure_detected") is False:
             return "done"
-        return "untriggered"
+        from . import api
+        # a finished run whose analysis has not run or was interrupted: the analysis is still to do
+        return "untriggered" if getattr(api, "trigger_run", None) is None else "partial"
     if os.path.exists(os.path.join(folder, "run.h5")) or os.path.isdir(os.path.join(folder, "run.h5.segments")):
         return "partial"
     return "absent"
@@ -224,14 +227,16 @@ def _accepts(fn, name: str) -> bool:
     return name in inspect.signature(fn).parameters
 
 
-def _trigger(folder: str, summary: dict, probes=None, options=None) -> dict:
+def _trigger(folder: str, summary: dict, probes=None, options=None, interrupt=None) -> dict:
     """Add the trigger analysis to the run's summary when the installed
     granfail has ``granfail.api.trigger_run`` (it rewrites summary.json). It
     runs on this process, with the same solvers as a serial run, so that the
     ranks of an MPI ensemble agree with a serial one; with ``probes`` (a
     :class:`granfail.trigger.group.ProbeGroup`) the probes' PETSc/SLEPc
     solves are shared with the other ranks of this process's group.
-    ``options``: the analysis' TriggerOptions (None: the defaults)."""
+    ``options``: the analysis' TriggerOptions (None: the defaults).
+    ``interrupt``: asked between the analysis' probes (a SIGTERM stops the
+    analysis within one probe; it is redone whole on a rerun)."""
     from . import api
     from .api import SUMMARY_NAME
     trigger_run = getattr(api, "trigger_run", None)
@@ -240,6 +245,8 @@ def _trigger(folder: str, summary: dict, probes=None, options=None) -> dict:
     kw = {} if options is None else {"options": options}
     if probes is not None:
         kw["comm"] = probes
+    if interrupt is not None and _accepts(trigger_run, "interrupt"):
+        kw["interrupt"] = interrupt
     trigger_run(folder, **kw)
     return read_json(os.path.join(folder, SUMMARY_NAME)) or summary
 
@@ -273,7 +280,7 @@ def process_seed(cfg: EnsembleConfig, out: str, seed: int, rank: int = 0, interr
         if os.path.exists(err):
             os.unlink(err)  # tried again now
         try:
-            summary = _trigger(folder, _dem(cfg, seed, folder, interrupt), probes, trigger_options)
+            summary = _trigger(folder, _dem(cfg, seed, folder, interrupt), probes, trigger_options, interrupt)
         except Interrupted as e:
             return SeedResult(seed, "interrupted", rank, time.perf_counter() - t0, str(e))
         except Exception as e:  # one seed's failure must not stop the others

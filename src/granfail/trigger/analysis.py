@@ -41,7 +41,7 @@ from ..circuits import network_circuits
 from ..config import loading_protocol_from_dict
 from ..contacts import OPEN, STATUS_NAMES, STICKING, contact_network, find_rattlers, is_sliding
 from ..params import ParameterError, check_int, check_real
-from ..protocols import loading_force
+from ..protocols import Interrupted, loading_force
 from ..runfile import RunFile
 from ..stiffness import hyperstaticity
 from .budget import contributions
@@ -55,8 +55,13 @@ from .group import ProbeGroup, collective
 from .probe import DENSE_LIMIT, Probe, overlap_with, probe_state
 from .replay import Replay
 
-__all__ = ["TriggerOptions", "StatusChange", "TriggerReport", "analyse_run", "change_kind", "net_changes",
-           "trigger_kind", "SUMMARY_KEYS"]
+__all__ = ["TriggerOptions", "TriggerInterrupted", "StatusChange", "TriggerReport", "analyse_run", "change_kind",
+           "net_changes", "trigger_kind", "SUMMARY_KEYS"]
+
+
+class TriggerInterrupted(Interrupted):
+    """The trigger analysis was asked to stop (between two probes); nothing was written, and a rerun
+    does it whole (it has no checkpoint: it costs less than the DEM run it analyses)."""
 
 
 @dataclass(frozen=True)
@@ -309,15 +314,19 @@ def _log_rate(t, e, t0, t1) -> float:
 class _Analysis:
     """One run's analysis; the steps of the module docstring as methods."""
 
-    def __init__(self, rf: RunFile, opts: TriggerOptions, comm=None, progress=None, group: ProbeGroup | None = None):
+    def __init__(self, rf: RunFile, opts: TriggerOptions, comm=None, progress=None, group: ProbeGroup | None = None,
+                 interrupt=None):
         self.rf, self.o, self.comm, self.progress = rf, opts, comm, progress or (lambda msg: None)
-        self.group = group
+        self.group, self.interrupt, self.probes_made = group, interrupt, 0
         self.params = rf.params
         self.proto = loading_protocol_from_dict(rf.meta.get("loading", {}))
         self.t_start = rf.t_start
         self.dt = self.params.time_step
 
     def probe(self, state, spectrum=False) -> Probe:
+        if self.interrupt is not None and self.interrupt():
+            raise TriggerInterrupted(f"trigger analysis interrupted after {self.probes_made} probe(s)")
+        self.probes_made += 1
         if self.group is not None:
             return self.group.probe(state, self.params, self.proto, self.t_start, spectrum=spectrum,
                                     dense_limit=self.o.dense_limit)
@@ -556,7 +565,7 @@ def _rattlers(net):
 
 
 def analyse_run(path, options: TriggerOptions = TriggerOptions(), comm=None,
-                progress=None) -> TriggerReport | None:
+                progress=None, interrupt=None) -> TriggerReport | None:
     """The trigger analysis (module docstring) of the finished run at ``path``
     (a run folder or its run.h5). ``progress``, if given, receives short
     messages as the steps start.
@@ -567,11 +576,13 @@ def analyse_run(path, options: TriggerOptions = TriggerOptions(), comm=None,
     and returns the report, the other ranks join rank 0's solves
     (:mod:`.group`) and return None. A :class:`~.group.ProbeGroup`: this is
     rank 0 of a group whose other ranks are already in
-    :func:`~.group.serve` (an ensemble keeps them there across seeds)."""
-    return collective(comm, lambda handle: _analyse(path, options, handle, progress))
+    :func:`~.group.serve` (an ensemble keeps them there across seeds).
+    ``interrupt``: a callable asked before each probe; true raises
+    :class:`TriggerInterrupted` (a batch job's SIGTERM)."""
+    return collective(comm, lambda handle: _analyse(path, options, handle, progress, interrupt))
 
 
-def _analyse(path, options, handle, progress) -> TriggerReport:
+def _analyse(path, options, handle, progress, interrupt=None) -> TriggerReport:
     group = handle if isinstance(handle, ProbeGroup) else None
     comm = None if group is not None else handle
     t0 = _time.perf_counter()
@@ -579,7 +590,7 @@ def _analyse(path, options, handle, progress) -> TriggerReport:
         if not rf.finished:
             raise ValueError(f"{path}: the run is not finished (granfail resume continues it)")
         shared = group.shared if group is not None else 0
-        rep = _Analysis(rf, options, comm=comm, progress=progress, group=group).run()
+        rep = _Analysis(rf, options, comm=comm, progress=progress, group=group, interrupt=interrupt).run()
     rep.wall_time = _time.perf_counter() - t0
     if group is not None:
         rep.solver_ranks, rep.group_probes = group.comm.Get_size(), group.shared - shared
