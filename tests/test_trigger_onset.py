@@ -123,10 +123,10 @@ def test_no_failure():
 def test_slow_rise_never_returns_to_background_within_the_gap():
     # beta = 1: E stays above 2x background for ln(50) ~ 3.9 units before failure
     t, e = failure_series(beta=1.0, rise=8.0, t_end=45.0)
-    fixed = dataclasses.replace(C, max_background_gap=C.background_gap)   # no widening of the gap
-    o = find_onset(t, e, fixed)
+    o = find_onset(t, e)   # by default the gap is not widened
     assert o.status == "no-return" and math.isnan(o.t_onset) and not math.isnan(o.t_failure)
-    for crit, gap in ((dataclasses.replace(C, background_gap=6.0), 6.0), (C, 4.0)):
+    for crit, gap in ((dataclasses.replace(C, background_gap=6.0), 6.0),
+                      (dataclasses.replace(C, max_background_gap=16.0), 4.0)):
         # a gap of 6 given, or the default 2 doubled once (2 is too short, 4 is not)
         o = find_onset(t, e, crit)
         # the rise is slow (0.01 per sample against noise 0.1): the onset lies near t_cross
@@ -140,14 +140,14 @@ def test_slow_rise_never_returns_to_background_within_the_gap():
 
 def test_a_quick_rise_keeps_the_default_gap():
     t, e = failure_series()
-    o = find_onset(t, e)
+    o = find_onset(t, e, dataclasses.replace(C, max_background_gap=16.0))
     assert o.ok and o.criterion.background_gap == C.background_gap
 
 
 def test_max_background_gap_is_validated():
     from granfail.params import ParameterError
     with pytest.raises((ParameterError, ValueError), match="max_background_gap"):
-        OnsetCriterion(max_background_gap=0.0)
+        OnsetCriterion(max_background_gap=-1.0)
 
 
 def test_rise_rate_and_failure_hint():

@@ -40,80 +40,23 @@ import numpy as np
 from ..circuits import network_circuits
 from ..config import loading_protocol_from_dict
 from ..contacts import OPEN, STATUS_NAMES, STICKING, contact_network, find_rattlers, is_sliding
-from ..params import ParameterError, check_int, check_real
-from ..protocols import Interrupted, loading_force
+from ..protocols import loading_force
 from ..runfile import RunFile
 from ..stiffness import hyperstaticity
 from .budget import contributions
-from .classify import ClassifyCriterion, LaterChange, classify
+from .classify import LaterChange, classify
 from .energy import best_fit, total_fit
 from .later import LaterSearch, later_changes
+from .options import TriggerInterrupted, TriggerOptions
 from .localisation import Localisation, localise
 from .onset import OnsetCriterion, find_onset, failure_crossings, trigger_events
 from ..groups import mpi_comm
 from .group import ProbeGroup, collective
-from .probe import DENSE_LIMIT, Probe, overlap_with, probe_state
+from .probe import Probe, overlap_with, probe_state
 from .replay import Replay
 
 __all__ = ["TriggerOptions", "TriggerInterrupted", "StatusChange", "TriggerReport", "analyse_run", "change_kind",
            "net_changes", "trigger_kind", "SUMMARY_KEYS"]
-
-
-class TriggerInterrupted(Interrupted):
-    """The trigger analysis was asked to stop (between two probes); nothing was written, and a rerun
-    does it whole (it has no checkpoint: it costs less than the DEM run it analyses)."""
-
-
-@dataclass(frozen=True)
-class TriggerOptions:
-    """Every choice of the trigger analysis (module docstring for their roles).
-
-    Times are in time units of the run. ``fine_interval`` is rounded to a
-    whole number of steps. ``best_window`` is the number of fine samples of
-    the best fit (Sec. V G 1: 15). ``budget_points`` caps the probes per fit
-    window (evenly spread over its samples). ``best_from``: the best fit is
-    sought from this fraction of the total-fit window on. ``max_delay``: the longest
-    time from the last status change to the start of the rise for that
-    change to count as the trigger (about ten vibration periods of a
-    contact); when the rise starts later, no change triggered it (the
-    packing crept into it): ``t_trigger`` is then the onset itself, the kind
-    ``none``, and the probes before and after are the state at the onset.
-    ``staircase_window``: when E_kin never comes back to its background
-    before the confirmed failure (a staircase of bumps keeps the packing
-    vibrating), the onset of the largest rise within the strain's
-    confirmation window is measured against the median of this many time
-    units before it (0: no such second try).
-    """
-
-    onset: OnsetCriterion = field(default_factory=OnsetCriterion)
-    rules: ClassifyCriterion = field(default_factory=ClassifyCriterion)
-    fine_interval: float = 0.002
-    fine_before: float = 4.0
-    fine_after: float = 2.0
-    follow_interval: float = 0.02
-    table_offset: float = 0.2
-    series_before: float = 1.0
-    series_after: float = 1.0
-    series_interval: float = 0.05
-    total_start_factor: float = 10.0
-    total_duration: float = 1.0
-    best_window: int = 15
-    budget_points: int = 30
-    dense_limit: int = DENSE_LIMIT
-    max_delay: float = 0.5
-    staircase_window: float = 5.0
-    best_from: float = 0.5
-
-    def __post_init__(self):
-        for k in ("fine_interval", "fine_before", "fine_after", "follow_interval", "table_offset",
-                  "series_interval", "total_duration", "max_delay"):
-            check_real(k, getattr(self, k), positive=True)
-        for k in ("series_before", "series_after", "staircase_window", "best_from"):
-            check_real(k, getattr(self, k), positive=True, allow_zero=True)
-        if not self.best_from < 1:
-            raise ParameterError(f"best_from={self.best_from!r}: must be in [0, 1)")
-        for k, lo in (("best_window", 3), ("budget_points", 1), ("dense_limit", 0)):
-            check_int(k, getattr(self, k), minimum=lo)
 
 
 def change_kind(old: int, new: int) -> str:
@@ -373,6 +316,14 @@ class _Analysis:
                     staircase = (f"slow failure: confirmed at {tf:.6g}; E_kin stays above its background from "
                                  f"the crossing at {first:.6g} on; ")
                     onset, fs, tf = o2, fs2, first
+        if not onset.ok and o.max_background_gap > o.onset.background_gap:
+            # a creep into failure longer than the gap (large packings): widen the gap
+            o2, fs2 = self.onset_near(ser, tf, replace(o.onset, max_background_gap=o.max_background_gap))
+            if o2.ok:
+                staircase = (f"creep: E_kin above its background through the last "
+                             f"{o2.criterion.background_gap / 2:g} before failure, onset with a gap of "
+                             f"{o2.criterion.background_gap:g}; ")
+                onset, fs = o2, fs2
         rep = TriggerReport(status="ok", t_failure=tf, fine={"t": fs.time, "ekin": fs.ekin}, reason=staircase)
         rep.onset = {k: v for k, v in onset.to_dict().items() if k != "criterion"}
         rp = self.replay

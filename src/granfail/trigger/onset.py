@@ -23,13 +23,13 @@ Onset (:func:`find_onset`), on a finely sampled series ``(t, E_kin)``:
    after it is uninterrupted, so a bump that came back to the background
    earlier (a stiffness transition, Sec. IV E, Fig. 8) is left behind. The
    walk does not go further back than the end of the background window; if
-   E_kin stays above the level over the whole gap, the gap is doubled (the
+   E_kin stays above the level over the whole gap, status ``"no-return"``;
+   with ``max_background_gap`` set (0: not), the gap is then doubled (the
    background window moves back with it) and steps 1-2 are redone, up to
-   ``max_background_gap``: a large packing creeps into failure over several
-   time units, its E_kin rising slowly and unevenly before the exponential
-   phase (N = 512: from about 1e-8 to 1e-6 over 4 time units), so the rise
-   to failure starts before the default gap. If E_kin stays above the level
-   over the widest gap too, status ``"no-return"``. The gap used is the
+   that gap: a large packing creeps into failure over several time units,
+   its E_kin rising slowly and unevenly before the exponential phase
+   (N = 512: from about 1e-8 to 1e-6 over 4 time units), so the rise to
+   failure starts before the default gap. The gap used is the
    ``background_gap`` of the Onset's criterion.
 3. *Start of the rise.* From ``t_cross`` the walk continues back over the
    samples that still rise at a logarithmic rate of at least ``rise_rate``
@@ -90,7 +90,7 @@ class OnsetCriterion:
     background_factor: float = 2.0
     rise_rate: float = 2.0
     min_background_points: int = 5
-    max_background_gap: float = 16.0
+    max_background_gap: float = 0.0
     lag: float = 0.0
     compound_window: float = 0.05
     max_iterations: int = 20
@@ -110,7 +110,7 @@ class OnsetCriterion:
             raise ValueError(f"failure_factor={self.failure_factor!r}: must be finite and > background_factor")
         for k in ("min_background_points", "max_iterations"):
             check_int(k, getattr(self, k), minimum=1)
-        check_real("max_background_gap", self.max_background_gap, positive=True)
+        check_real("max_background_gap", self.max_background_gap, positive=True, allow_zero=True)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,78 @@
+"""The choices of the trigger analysis (:class:`TriggerOptions`) and its interruption.
+
+Every threshold of :mod:`granfail.trigger.analysis` is a field here or of
+the criteria it holds (:class:`~granfail.trigger.onset.OnsetCriterion`,
+:class:`~granfail.trigger.classify.ClassifyCriterion`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..params import ParameterError, check_int, check_real
+from ..protocols import Interrupted
+from .classify import ClassifyCriterion
+from .onset import OnsetCriterion
+from .probe import DENSE_LIMIT
+
+__all__ = ["TriggerOptions", "TriggerInterrupted"]
+
+
+class TriggerInterrupted(Interrupted):
+    """The trigger analysis was asked to stop (between two probes); nothing was written, and a rerun
+    does it whole (it has no checkpoint: it costs less than the DEM run it analyses)."""
+
+
+@dataclass(frozen=True)
+class TriggerOptions:
+    """Every choice of the trigger analysis (module docstring for their roles).
+
+    Times are in time units of the run. ``fine_interval`` is rounded to a
+    whole number of steps. ``best_window`` is the number of fine samples of
+    the best fit (Sec. V G 1: 15). ``budget_points`` caps the probes per fit
+    window (evenly spread over its samples). ``best_from``: the best fit is
+    sought from this fraction of the total-fit window on. ``max_delay``: the longest
+    time from the last status change to the start of the rise for that
+    change to count as the trigger (about ten vibration periods of a
+    contact); when the rise starts later, no change triggered it (the
+    packing crept into it): ``t_trigger`` is then the onset itself, the kind
+    ``none``, and the probes before and after are the state at the onset.
+    ``staircase_window``: when E_kin never comes back to its background
+    before the confirmed failure (a staircase of bumps keeps the packing
+    vibrating), the onset of the largest rise within the strain's
+    confirmation window is measured against the median of this many time
+    units before it (0: no such second try). ``max_background_gap``: when
+    that and the slow-flow try find no onset either, the onset's gap is
+    doubled up to this (:mod:`.onset`, step 2; a creep into failure longer
+    than the gap, as large packings show; 0: no such try).
+    """
+
+    onset: OnsetCriterion = field(default_factory=OnsetCriterion)
+    rules: ClassifyCriterion = field(default_factory=ClassifyCriterion)
+    fine_interval: float = 0.002
+    fine_before: float = 4.0
+    fine_after: float = 2.0
+    follow_interval: float = 0.02
+    table_offset: float = 0.2
+    series_before: float = 1.0
+    series_after: float = 1.0
+    series_interval: float = 0.05
+    total_start_factor: float = 10.0
+    total_duration: float = 1.0
+    best_window: int = 15
+    budget_points: int = 30
+    dense_limit: int = DENSE_LIMIT
+    max_delay: float = 0.5
+    staircase_window: float = 5.0
+    best_from: float = 0.5
+    max_background_gap: float = 16.0
+
+    def __post_init__(self):
+        for k in ("fine_interval", "fine_before", "fine_after", "follow_interval", "table_offset",
+                  "series_interval", "total_duration", "max_delay"):
+            check_real(k, getattr(self, k), positive=True)
+        for k in ("series_before", "series_after", "staircase_window", "best_from", "max_background_gap"):
+            check_real(k, getattr(self, k), positive=True, allow_zero=True)
+        if not self.best_from < 1:
+            raise ParameterError(f"best_from={self.best_from!r}: must be in [0, 1)")
+        for k, lo in (("best_window", 3), ("budget_points", 1), ("dense_limit", 0)):
+            check_int(k, getattr(self, k), minimum=lo)
