@@ -23,12 +23,14 @@ points):
 3. that change is examined like the first ones (a :class:`LaterChange`),
    and the rule decides as for any other.
 
-Stability changes at status changes (they change k), so between a stable
-and an unstable state there is a change after which the state is first
-unstable; the bisection finds it if the states between are stable up to
-it and unstable after (it then finds the first one), and otherwise some
-change at which the state turns unstable, which is what the rule needs. A
-stable state at every scanned point ends the search: the reason says so.
+k changes by steps at status changes (and only slowly with the geometry
+between them), so between a stable and an unstable state there is a change
+after which the state turns unstable. When the states are stable up to
+some change and unstable after it, the bisection finds that first one;
+otherwise it finds some change at which the state turns unstable, which is
+what the rule needs. A stable state at every scanned point ends the
+search, and the reason says so: an unstable interval shorter than the
+scan spacing can be missed.
 Cost: at most ``scan + log2(rest / scan) + 8`` probes instead of seven
 per change. What the search probed is kept in a :class:`LaterSearch`.
 """
