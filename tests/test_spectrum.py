@@ -369,3 +369,35 @@ def test_mumps_disagreement_is_flagged_not_hidden(dem_matrices):
 
 def test_all_methods_listed():
     assert {"cross_sinvert", "lu_pinv", "cyclic_sinvert", "svd_cross", "svd_trlanczos"} <= set(METHODS)
+
+
+def test_repeated_solves_do_not_accumulate_factors(dem_matrices):
+    """The trigger analysis solves hundreds of probes in one process: 25 lu_pinv solves of the
+    N = 256 stiffness matrix must leave the resident memory within a quarter of the 25 factors'
+    size (petsc4py's destroy of a KSP alone kept about a factor per solve until the solvers were
+    reset first, granfail.petsc.release: a long study ran out of memory)."""
+    import gc
+    from granfail.petsc import mumps_lu, release
+
+    def rss_kb():
+        try:
+            with open("/proc/self/status") as fh:
+                return next(int(line.split()[1]) for line in fh if line.startswith("VmRSS:"))
+        except (OSError, StopIteration):
+            pytest.skip("no /proc/self/status")
+
+    A = to_mat(dem_matrices["k256"])
+    ksp, F = mumps_lu(A, "granfail_test_factor_", 1e-8)
+    ksp.setUp()
+    factor_kb = 8 * int(F.getMumpsInfog(29)) / 1024
+    F = None
+    release(ksp)
+    smallest_singular_triplets(A, 10, method="lu_pinv")
+    gc.collect()
+    before = rss_kb()
+    for _ in range(25):
+        smallest_singular_triplets(A, 10, method="lu_pinv")
+    gc.collect()
+    grown_kb = rss_kb() - before
+    A.destroy()
+    assert grown_kb < 0.25 * 25 * factor_kb, (grown_kb, factor_kb)

@@ -88,3 +88,4 @@ def test_block_krylov_reports_a_shortfall():
     S = np.diag(1.0 / np.arange(1.0, n + 1))
     res = largest_eigenpairs(lambda X: S @ X, random_block(n, 2, 9), want=6, tol=1e-14, max_steps=2)
     assert res.steps == 2 and res.converged < 6
+

@@ -49,7 +49,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .contacts import ContactNetwork, is_sliding
-from .petsc import apply as apply_block, gather, mumps_null_pivot_detection, orthonormal
+from .petsc import apply as apply_block, gather, mumps_null_pivot_detection, orthonormal, release
 from .records import Record
 from .scene import BOTTOM, LEFT, RIGHT, TOP
 from .stiffness import DofMap, Stiffness
@@ -408,7 +408,7 @@ def _bordered_solve(k: sp.csr_matrix, f: np.ndarray, Z: np.ndarray, Y: np.ndarra
     except PETSc.Error as e:
         raise PinvError(f"the bordered LU for v_th failed: {e}") from e
     finally:
-        ksp.destroy()
+        release(ksp)
         x.destroy()
         b.destroy()
         A.destroy()
@@ -441,7 +441,7 @@ def _lsqr_petsc(A, f: np.ndarray, rtol: float, max_it: int, prefix: str):
         method = f"PETSc KSP {ksp.getType()} (reason {reason})"
         v = gather(x)
     finally:
-        ksp.destroy()
+        release(ksp)
         x.destroy()
         b.destroy()
     opts.warn_unused()

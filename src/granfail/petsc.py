@@ -27,7 +27,7 @@ import numpy as np
 
 __all__ = ["gather", "apply", "orthonormal", "range_basis", "rayleigh_ritz", "random_block", "random_chunks",
            "project_out",
-           "ProjectedOperator", "mumps_lu", "mumps_null_pivot_detection", "mat_solve", "is_symmetric",
+           "ProjectedOperator", "mumps_lu", "mumps_null_pivot_detection", "mat_solve", "is_symmetric", "release",
            "fmatmul", "GRAM_RTOL"]
 
 
@@ -354,6 +354,27 @@ def mat_solve(F, X: np.ndarray, r0: int, r1: int, comm, pcomm, transpose: bool =
         B.destroy()
         Y.destroy()
     return _replicate(out, comm)
+
+
+def release(*solvers) -> None:
+    """Reset, then destroy, PETSc/SLEPc solver objects (KSP, EPS, SVD; None is skipped).
+
+    Destroying a KSP whose PC was fetched from Python (``ksp.getPC()``, as
+    every factorisation here does) left the PC's factor allocated in
+    petsc4py 3.18: measured about the factor's size per factorisation (250 to
+    340 kB at 346 DOFs), so a trigger analysis of some 300 probes grew by
+    240 MB at N = 128 and about 1 GB at N = 1024, and a long study ran out of
+    memory. A reset first (KSPReset -> PCReset; EPSReset and SVDReset reset
+    their ST and its KSP) frees the factor: 11 kB per factorisation, once
+    no Python handle of the factor (``pc.getFactorMatrix()``) is held any
+    more: drop those first."""
+    for obj in solvers:
+        if obj is None:
+            continue
+        reset = getattr(obj, "reset", None)
+        if reset is not None:
+            reset()
+        obj.destroy()
 
 
 def is_symmetric(A, scale: float) -> bool:

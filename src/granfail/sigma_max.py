@@ -85,5 +85,7 @@ def sigma_max(A, rtol: float = 1e-10, max_it: int = 200, options_prefix: str | N
             raise RuntimeError(f"sigma_max: residual bound {bound:.2e} above 10 x rtol = {10 * rtol:.1e}")
         return SigmaMax(float(s), float(bound), int(svd.getIterationNumber()), time.perf_counter() - t0)
     finally:
-        for obj in (svd, x, y, u, r1, r2):
+        from .petsc import release
+        release(svd)
+        for obj in (x, y, u, r1, r2):
             obj.destroy()

@@ -74,7 +74,9 @@ class CrossSinvert(SubspaceMethod):
         return U
 
     def destroy(self):
-        for obj in (self.eps, self.eps_left, self.C, self.B):
+        from ..petsc import release
+        release(self.eps, self.eps_left)
+        for obj in (self.C, self.B):
             if obj is not None:
                 obj.destroy()
 

@@ -93,6 +93,6 @@ class CyclicSinvert(SubspaceMethod):
         return split_cyclic(Y, self.layout)[0]
 
     def destroy(self):
-        if self.eps is not None:
-            self.eps.destroy()
+        from ..petsc import release
+        release(self.eps)
         self.H.destroy()

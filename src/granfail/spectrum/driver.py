@@ -11,7 +11,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .._petsc import SolverOptions
-from ..petsc import apply, is_symmetric, mumps_lu, rayleigh_ritz
+from ..petsc import apply, is_symmetric, mumps_lu, rayleigh_ritz, release
 from .cross_sinvert import CrossSinvert
 from .cyclic_sinvert import CyclicSinvert
 from .lu_pinv import LuPinv
@@ -85,7 +85,7 @@ def mumps_null_pivots(A, rtol: float, prefix: str, timer=None) -> int:
     see :func:`granfail.petsc.mumps_null_pivot_detection` for the threshold.
     """
     PETSc = _PETSc()
-    ksp = None
+    ksp = F = None
     try:
         ksp, F = mumps_lu(A, prefix + "check_", rtol)
         t0 = time.perf_counter()
@@ -98,8 +98,8 @@ def mumps_null_pivots(A, rtol: float, prefix: str, timer=None) -> int:
     except PETSc.Error as exc:
         raise SpectrumError(f"MUMPS null-pivot factorisation failed: {exc}") from exc
     finally:
-        if ksp is not None:
-            ksp.destroy()
+        F = None  # the factor's Python handle first (release() says why)
+        release(ksp)
 
 
 def smallest_singular_triplets(A, nsv: int = 10, comm=None, options_prefix: str = "granfail_svd_",

@@ -10,7 +10,7 @@ import time
 import numpy as np
 
 from .._petsc import SolverOptions
-from ..petsc import ProjectedOperator, gather, orthonormal, project_out, random_block, rayleigh_ritz
+from ..petsc import ProjectedOperator, gather, orthonormal, project_out, random_block, rayleigh_ritz, release
 from .result import HINT, SMALL_RTOL, SpectrumError, null_count
 
 
@@ -180,7 +180,7 @@ def eps_deflated(eps, Z: np.ndarray, nev: int, opts: SolverOptions, time_limit: 
             theta[i] = ed.getEigenpair(i, x).real
             vecs[:, i] = gather(x)
     finally:
-        ed.destroy()
+        release(ed)
         S.destroy()
         x.destroy()
     keep = theta > 0

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..petsc import (ProjectedOperator, apply, fmatmul, gather, is_symmetric, mat_solve, mumps_lu, orthonormal,
-                     random_block, random_chunks, range_basis, rayleigh_ritz)
+                     random_block, random_chunks, range_basis, rayleigh_ritz, release)
 from .block_krylov import largest_eigenpairs
 from .krylov import configure_and_solve
 from .result import SpectrumError, SubspaceMethod, knob
@@ -233,7 +233,7 @@ class LuPinv(SubspaceMethod):
                     Ua[:, i] = gather(v)
                 self.pinv_solves = ctx.solves
             finally:
-                svd.destroy()
+                release(svd)
                 S.destroy()
         return Va, Ua
 
@@ -271,4 +271,7 @@ class LuPinv(SubspaceMethod):
     def destroy(self):
         self.x.destroy()
         self.y.destroy()
-        self.ksp.destroy()
+        # the factor's Python handle goes first: while it is held, the reset cannot free the factor
+        self.F = None
+        release(self.ksp)
+        self.ksp = None

@@ -64,5 +64,5 @@ class SlepcSVD(SubspaceMethod):
         return self.U
 
     def destroy(self):
-        if self.svd is not None:
-            self.svd.destroy()
+        from ..petsc import release
+        release(self.svd)
