@@ -108,9 +108,12 @@ def gather(folders) -> dict:
 
 
 #: probes of the costliest trigger analysis: 40 later status changes examined
-#: (ClassifyCriterion's cap), counted on an N = 128 seed: 86 with the
-#: spectrum, 249 without (335 in all)
-PROBES_WORST = {"spectrum": 86, "plain": 249}
+#: one by one (ClassifyCriterion.max_later_changes), counted on an N = 128
+#: seed: 86 with the spectrum, 249 without; then the search of the rest
+#: (granfail.trigger.later): 8 scan and up to 7 bisection probes with the
+#: spectrum (rest ~ 1000 changes), and the change it finds (2 + 5): 103 and
+#: 254 (357 in all)
+PROBES_WORST = {"spectrum": 103, "plain": 254}
 #: loading time the replay covers (fine_before + fine_after, and the 0.2
 #: probes around the trigger), in time units
 REPLAY_TIME = 6.5
