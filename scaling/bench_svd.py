@@ -128,7 +128,9 @@ def one_lu(A, reps):
                     "lu_gflop": float(F.getMumpsRinfog(3)) / 1e9,
                     "null_pivots": int(F.getMumpsInfog(28)), "lu_extra_rss_mb": mem.extra_mb}
         finally:
-            ksp.destroy()
+            from granfail.petsc import release
+            F = pc = None  # the factor's handles first, then reset and destroy (granfail.petsc.release)
+            release(ksp)
     return {"lu_time": statistics.median(times), "lu_times": times, **info}
 
 
