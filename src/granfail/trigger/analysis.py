@@ -261,6 +261,7 @@ class _Analysis:
                  interrupt=None):
         self.rf, self.o, self.comm, self.progress = rf, opts, comm, progress or (lambda msg: None)
         self.group, self.interrupt, self.probes_made = group, interrupt, 0
+        self.windows = {}  # failure time -> (Replay, FineSeries, joined t, joined E_kin) of onset_near
         self.params = rf.params
         self.proto = loading_protocol_from_dict(rf.meta.get("loading", {}))
         self.t_start = rf.t_start
@@ -395,17 +396,20 @@ class _Analysis:
 
     def onset_near(self, ser, tf: float, criterion: OnsetCriterion | None = None):
         """Replay around ``tf`` (fine E_kin), join it to the coarse series
-        and find the onset with ``tf`` as the hint: (Onset, FineSeries)."""
+        and find the onset with ``tf`` as the hint: (Onset, FineSeries). A
+        window already replayed is reused (the creep try searches the first
+        try's window again, with another criterion)."""
         o, rf = self.o, self.rf
-        snap = rf.snapshot_before(tf - o.fine_before) or rf.snapshot_before(tf)
-        self.replay = rp = Replay(rf.snapshot(snap[0]), self.params, self.proto, self.t_start,
-                                  anchor_interval=0.25)
-        self.progress(f"replaying from loading time {snap[1]:.6g}")
-        every = max(1, int(round(o.fine_interval / self.dt)))
-        fs = rp.fine_series(tf - o.fine_before, tf + o.fine_after, every)
-        keep = ser["time"] < fs.time[0] - 1e-12
-        self.t = np.concatenate([ser["time"][keep], fs.time])
-        self.e = np.concatenate([ser["ekin"][keep], fs.ekin])
+        if tf not in self.windows:
+            snap = rf.snapshot_before(tf - o.fine_before) or rf.snapshot_before(tf)
+            rp = Replay(rf.snapshot(snap[0]), self.params, self.proto, self.t_start, anchor_interval=0.25)
+            self.progress(f"replaying from loading time {snap[1]:.6g}")
+            every = max(1, int(round(o.fine_interval / self.dt)))
+            fs = rp.fine_series(tf - o.fine_before, tf + o.fine_after, every)
+            keep = ser["time"] < fs.time[0] - 1e-12
+            self.windows[tf] = (rp, fs, np.concatenate([ser["time"][keep], fs.time]),
+                                np.concatenate([ser["ekin"][keep], fs.ekin]))
+        self.replay, fs, self.t, self.e = self.windows[tf]
         return find_onset(self.t, self.e, criterion or o.onset, t_failure=tf), fs
 
     def flow_start(self, ser, tf: float) -> float | None:
