@@ -8,7 +8,7 @@ import contextlib
 
 import numpy as np
 
-from ..petsc import orthonormal
+from ..petsc import orthonormal, release
 from .krylov import deflated_subspace, eps_smallest, small_subspace
 from .result import SubspaceMethod
 
@@ -74,7 +74,6 @@ class CrossSinvert(SubspaceMethod):
         return U
 
     def destroy(self):
-        from ..petsc import release
         release(self.eps, self.eps_left)
         for obj in (self.C, self.B):
             if obj is not None:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..petsc import orthonormal
+from ..petsc import orthonormal, release
 from .krylov import eps_smallest, inverse_steps
 from .result import SMALL_RTOL, SubspaceMethod
 
@@ -93,6 +93,5 @@ class CyclicSinvert(SubspaceMethod):
         return split_cyclic(Y, self.layout)[0]
 
     def destroy(self):
-        from ..petsc import release
         release(self.eps)
         self.H.destroy()

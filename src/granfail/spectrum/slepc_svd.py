@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..petsc import gather
+from ..petsc import gather, release
 from .krylov import configure_and_solve, time_limit_stop
 from .result import HINT, SpectrumError, SubspaceMethod
 
@@ -64,5 +64,4 @@ class SlepcSVD(SubspaceMethod):
         return self.U
 
     def destroy(self):
-        from ..petsc import release
         release(self.svd)

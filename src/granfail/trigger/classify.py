@@ -114,7 +114,8 @@ class Classification:
     exponential_rate: float = math.nan
 
 
-def _finite(x) -> bool:
+def finite(x) -> bool:
+    """x is a finite real number (None, NaN and inf are not)."""
     return x is not None and isinstance(x, (int, float, np.floating)) and math.isfinite(x)
 
 
@@ -123,7 +124,7 @@ def _null_mode_rule(before: Probe, after: Probe, overlaps, c: ClassifyCriterion)
     if after.null_nontrivial is None or before.null_nontrivial is None:
         return False, 0, math.nan, "no spectrum at the trigger"
     new = after.null_nontrivial - before.null_nontrivial
-    ov = [o for o in overlaps if _finite(o)]
+    ov = [o for o in overlaps if finite(o)]
     best = max(ov) if ov else math.nan
     if new <= 0:
         return False, new, best, f"no new nontrivial null mode ({before.null_nontrivial} -> {after.null_nontrivial})"
@@ -136,21 +137,21 @@ def _null_mode_rule(before: Probe, after: Probe, overlaps, c: ClassifyCriterion)
 def _instability_rule(after: Probe, during, c: ClassifyCriterion):
     """(fires, why / what) for rule 2."""
     k, kt = after.vthkvth_over_vthvth, after.vthktotvth_over_vthvth
-    if not _finite(k):
+    if not finite(k):
         return False, "v_th k v_th undefined just after the trigger"
-    forms = [p.vktotv_over_vv for p in during if p.ok and _finite(p.vktotv_over_vv)]
+    forms = [p.vktotv_over_vv for p in during if p.ok and finite(p.vktotv_over_vv)]
     neg = sum(1 for x in forms if x < 0)
-    if k >= 0 and (not _finite(kt) or kt >= 0) and forms and neg / len(forms) >= c.follow_fraction:
+    if k >= 0 and (not finite(kt) or kt >= 0) and forms and neg / len(forms) >= c.follow_fraction:
         # the quasi-static prediction is stable, but the grains' own motion is not (Eq. 24 for the DEM v)
         return True, (f"v k_tot v < 0 for the DEM velocity at {neg} of {len(forms)} probes within "
                       f"{c.follow_time:g} (v_th k_tot v_th = {kt:.3g} > 0)")
     if k < 0:
         form, label = "vkv_over_vv", "v_th k v_th < 0"
-    elif _finite(kt) and kt < 0:
+    elif finite(kt) and kt < 0:
         form, label = "vktotv_over_vv", "v_th k v_th > 0 but v_th k_tot v_th < 0 (geometric stiffness)"
     else:
         return False, "stable just after the trigger (v_th k v_th > 0 and v_th k_tot v_th > 0)"
-    vals = [getattr(p, form) for p in during if p.ok and _finite(getattr(p, form))]
+    vals = [getattr(p, form) for p in during if p.ok and finite(getattr(p, form))]
     if not vals:
         return False, f"{label}, but no probe of the motion after it"
     lowest = min(vals)
@@ -158,7 +159,7 @@ def _instability_rule(after: Probe, during, c: ClassifyCriterion):
     start = getattr(after, form)
     if lowest < 0:
         return True, f"{label}; the motion follows ({form.split('_')[0]} < 0 within {c.follow_time:g})"
-    moved = (start - lowest) / (start - target) if _finite(start) and start > target else 0.0
+    moved = (start - lowest) / (start - target) if finite(start) and start > target else 0.0
     if moved >= c.follow_fraction:
         return True, f"{label}; the motion follows ({moved:.0%} of the way to the prediction)"
     return False, f"{label}, but the motion does not follow ({moved:.0%} of the way to the prediction)"
@@ -194,8 +195,8 @@ def classify(before: Probe, after: Probe, during: list, overlaps: list, later: l
                          exponential_rate=exponential_rate)
     if mech:
         return out
-    stable = (_finite(after.vthkvth_over_vthvth) and after.vthkvth_over_vthvth > 0
-              and (not _finite(after.vthktotvth_over_vthvth) or after.vthktotvth_over_vthvth > 0) and new <= 0)
+    stable = (finite(after.vthkvth_over_vthvth) and after.vthkvth_over_vthvth > 0
+              and (not finite(after.vthktotvth_over_vthvth) or after.vthktotvth_over_vthvth > 0) and new <= 0)
     if not stable:
         out.reason = f"neither rule decides: {why}"
         return out
@@ -207,7 +208,7 @@ def classify(before: Probe, after: Probe, during: list, overlaps: list, later: l
             continue
         early_rate = lc.early_rate
         out.early_rate = early_rate
-        if not (_finite(early_rate) and _finite(exponential_rate) and exponential_rate > 0):
+        if not (finite(early_rate) and finite(exponential_rate) and exponential_rate > 0):
             out.reason = (f"stable after the trigger; a later change brings {m2}, but the early rise rate "
                           "could not be measured")
             return out

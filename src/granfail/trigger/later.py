@@ -36,11 +36,11 @@ per change. What the search probed is kept in a :class:`LaterSearch`.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .classify import finite
 from .probe import Probe
 
 __all__ = ["LaterSearch", "unstable", "later_changes"]
@@ -74,10 +74,6 @@ class LaterSearch:
                 f"bisection) to event {self.found}, the first after which the state is unstable")
 
 
-def _finite(x) -> bool:
-    return x is not None and isinstance(x, (int, float, np.floating)) and math.isfinite(x)
-
-
 def unstable(p: Probe, reference: Probe) -> bool:
     """The state of ``p`` is unstable by the measures of Sec. V E: more nontrivial null modes than
     ``reference`` (the state just after the trigger), or ``v_th k v_th < 0`` (Eq. 20), or
@@ -87,7 +83,7 @@ def unstable(p: Probe, reference: Probe) -> bool:
     if p.null_nontrivial is not None and reference.null_nontrivial is not None \
             and p.null_nontrivial > reference.null_nontrivial:
         return True
-    return any(_finite(x) and x < 0 for x in (p.vthkvth_over_vthvth, p.vthktotvth_over_vthvth))
+    return any(finite(x) and x < 0 for x in (p.vthkvth_over_vthvth, p.vthktotvth_over_vthvth))
 
 
 def later_changes(order: list, examine, probe_after, reference: Probe, in_order: int, scan: int,
