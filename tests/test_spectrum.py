@@ -304,6 +304,21 @@ def test_unused_option_warns():
         smallest_singular_triplets(a, 3)
 
 
+def test_parameters_reach_the_knobs_and_unused_ones_warn():
+    """``parameters`` set a method's knobs (here step 4's block width), the options database wins over
+    them, and a parameter nothing consulted is reported like a database option nothing used."""
+    a = to_mat(np.diag(np.arange(0.0, 30.0)))
+    res = smallest_singular_triplets(a, 6, method="lu_pinv", parameters={"pinv_block_size": 3})
+    assert res.details["block_size"] == 3
+    with petsc_options(granfail_svd_pinv_block_size="2"):
+        res = smallest_singular_triplets(a, 6, method="lu_pinv", parameters={"pinv_block_size": 3})
+    assert res.details["block_size"] == 2
+    with pytest.warns(RuntimeWarning, match="granfail_svd_pinv_blok_size"):
+        smallest_singular_triplets(a, 6, method="lu_pinv", parameters={"pinv_blok_size": 3})
+    with pytest.raises(SpectrumError, match="pinv_block_size must be >= 0"):
+        smallest_singular_triplets(a, 6, method="lu_pinv", parameters={"pinv_block_size": -1})
+
+
 def test_user_option_reaches_the_solver():
     # MUMPS is the default factorisation; the user can select PETSc's own Cholesky
     a = to_mat(np.diag(np.arange(0.0, 12.0)))

@@ -195,6 +195,18 @@ def test_lu_pinv_on_a_symmetric_matrix_factored_as_ldlt_or_lu(known_symmetric, l
     check_result(a, Z, sv, ref, res)
 
 
+@pytest.mark.parametrize("block", [0, 1, 3, 12])
+def test_lu_pinv_block_krylov_of_any_width(known_symmetric, block):
+    """Step 4's block Krylov meets the bounds with a block narrower than the values wanted (1 and 3:
+    block Lanczos still converges to every extreme eigenvalue), the automatic width (0: half of them,
+    at least 4) and a wider one; the width comes from the caller's ``parameters``."""
+    a, Z, sv, ref = known_symmetric
+    res = smallest_singular_triplets(to_mat(a), NSV, method="lu_pinv", parameters={"pinv_block_size": block})
+    want = NSV - D + 2
+    assert res.details["block_size"] == (block or max(4, -(-want // 2)))
+    check_result(a, Z, sv, ref, res)
+
+
 def test_lu_pinv_factors_a_nonsymmetric_matrix_as_lu(known):
     from test_spectrum import petsc_options
     a, Z, sv, ref = known

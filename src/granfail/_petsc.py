@@ -170,7 +170,8 @@ def option_used(name: str) -> bool | None:
     return bool(flag.value)
 
 
-def _as_option_string(value: Any) -> str:
+def option_string(value: Any) -> str:
+    """A Python value as the PETSc options database spells it (True -> "true", None -> "")."""
     if value is None:
         return ""
     if isinstance(value, bool):
@@ -196,6 +197,10 @@ class SolverOptions:
         self.prefix = prefix
         self.defaults = MappingProxyType(dict(defaults))
         self.parameters = MappingProxyType({**self.defaults, **dict(parameters or {})})
+        # the caller's own names, and those a query or a PETSc object consulted: an entry of
+        # ``parameters`` nothing consulted is reported like a database option nothing used
+        self._given = frozenset((parameters or {}).keys())
+        self._consulted: set[str] = set()
 
     def user_value(self, name: str) -> str | None:
         """The user's database entry ``-<prefix><name>`` (marks it used), or None."""
@@ -206,16 +211,21 @@ class SolverOptions:
         return opts.getString(full, "")
 
     def get(self, name: str, default: Any = None) -> Any:
+        """The user's database entry, else the merged parameters' value, else ``default``."""
         value = self.user_value(name)
         if value is not None:
+            self._consulted.add(name)  # a parameter the database overrides was not misspelt
             return value
-        return self.parameters.get(name, default)
+        if name in self.parameters:
+            self._consulted.add(name)
+            return self.parameters[name]
+        return default
 
     def effective(self) -> dict[str, str]:
         """The merged options as they will be seen by PETSc (for reports)."""
         PETSc_ = __getattr__("PETSc")
         opts = PETSc_.Options()
-        merged = {k: _as_option_string(v) for k, v in self.parameters.items()}
+        merged = {k: option_string(v) for k, v in self.parameters.items()}
         for name, value in opts.getAll().items():
             if name.startswith(self.prefix):
                 merged[name[len(self.prefix):]] = value
@@ -225,16 +235,23 @@ class SolverOptions:
     def inserted(self):
         PETSc_ = __getattr__("PETSc")
         opts = PETSc_.Options()
-        added = []
+        added, overridden = [], []
         for name, value in self.parameters.items():
             full = self.prefix + name
             if not opts.hasName(full):
-                opts.setValue(full, _as_option_string(value))
+                opts.setValue(full, option_string(value))
                 added.append(full)
+            else:
+                overridden.append(full)
         try:
             yield self
         finally:
+            for full in overridden:
+                if option_used(full) is not False:
+                    self._consulted.add(full[len(self.prefix):])
             for full in added:
+                if option_used(full) is not False:  # None: cannot tell, so not reported
+                    self._consulted.add(full[len(self.prefix):])
                 opts.delValue(full)
 
     def warn_unused(self, ignore: Iterable[str] = ()) -> list[str]:
@@ -245,6 +262,8 @@ class SolverOptions:
         for name in PETSc_.Options().getAll():
             if name.startswith(self.prefix) and name not in ignore and option_used(name) is False:
                 unused.append(name)
+        for name in sorted(self._given - self._consulted - {n[len(self.prefix):] for n in ignore}):
+            unused.append(self.prefix + name)
         for name in unused:
             warnings.warn(f"PETSc option -{name} was not used by any solver (misspelt, or does not apply to "
                           "the selected method?)", RuntimeWarning, stacklevel=3)

@@ -378,11 +378,12 @@ def release(*solvers) -> None:
 
 
 def is_symmetric(A, scale: float) -> bool:
-    """A == A^T up to rounding: |A - A^T|_F <= 1e-14 ``scale`` sqrt(n) (``scale`` ~ |A|_2)."""
-    PETSc = _PETSc()
-    At = A.transpose(PETSc.Mat())
-    try:
-        At.axpy(-1.0, A)
-        return At.norm(PETSc.NormType.FROBENIUS) <= 1e-14 * scale * np.sqrt(A.getSize()[0])
-    finally:
-        At.destroy()
+    """A == A^T up to rounding: ``|a_ij - a_ji| <= 1e-14 scale`` for every entry (``scale`` ~ |A|_2).
+
+    PETSc's MatIsSymmetric compares the stored entries pairwise, with no
+    transposed copy (0.035 s at N = 65536 against 0.39 s for A^T - A and its
+    norm). An entry stored on one side only counts as asymmetric, so a
+    symmetric matrix with a one-sided explicit zero takes the nonsymmetric
+    paths: slower, not wrong (the stiffness assembly stores both sides of
+    every contact's blocks)."""
+    return bool(A.isSymmetric(1e-14 * scale))

@@ -20,10 +20,13 @@ up to the rounding of the orthogonalisation, so convergence costs no extra
 products. A pair has converged when that residual is at most
 ``tol |theta|`` (the criterion of SLEPc's Lanczos, relative to the value).
 
-Convergence of the i-th value goes like ``1 / T_j(1 + 2 gamma_i)`` (Chebyshev)
-with ``gamma_i = (|theta_i| - |theta_{b+1}|) / |theta_{b+1}|`` for S's
-spectrum; on A^+ that is ``sigma_{b+1} / sigma_i - 1`` in A's singular
-values, so a block somewhat wider than the values wanted pays off.
+Convergence: for a block as wide as the values wanted, the i-th goes like
+``1 / T_j(1 + 2 gamma_i)`` (Chebyshev) with ``gamma_i = (|theta_i| -
+|theta_{b+1}|) / |theta_{b+1}|`` (on A^+, ``sigma_{b+1} / sigma_i - 1`` in A's
+singular values); a narrower block still finds all the wanted pairs (block
+Lanczos, like Lanczos, converges to every extreme eigenvalue), in more
+steps but often fewer products in all. Which wins depends on what a
+product of a wider block saves: ``lu_pinv`` measures it for MUMPS.
 Memory: the basis holds up to ``(max_steps + 1) b`` columns (allocated
 lazily: pages are touched as blocks are written).
 """

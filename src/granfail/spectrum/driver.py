@@ -266,7 +266,8 @@ def _triplets(A, solver, nsv: int, n: int, knobs: Knobs, smax: float, want_left:
         if (order != np.arange(order.size)).any():
             sig, Vr, U = sig[order], Vr[:, order], U[:, order]
         r1 = _residual_norms(A, Vr, U, sig)
-        r2 = _residual_norms(A, U, Vr, sig, transpose=True)
+        # A^T = A entry by entry to 1e-14 sigma_max when symmetric: the same residual to that rounding
+        r2 = _residual_norms(A, U, Vr, sig, transpose=not symmetric)
     else:
         AV = apply(A, Vr)
         r1 = np.linalg.norm(apply(A, AV, transpose=True) - Vr * sig ** 2, axis=0) / smax

@@ -30,9 +30,11 @@ class LuPinv(SubspaceMethod):
        the fixed factorisation. A symmetric A is factored as L D L^T
        (MUMPS SYM = 2; ``<prefix>pinv_ldlt false`` for LU): half the factor
        storage and the same null pivots.
-    2. Check ``|A G A x - A x| <= 1e-6 |A x|`` for a random x: G must be a
-       generalised inverse, which fails when MUMPS missed a null pivot; then
-       the method raises (the default method does not depend on MUMPS's count).
+    2. Check ``|A G A X - A X|_F <= 1e-6 |A X|_F`` for the random block X of
+       step 3 (one sparse product on that step's solve, no solve of its own):
+       G must be a generalised inverse, which fails when MUMPS missed a null
+       pivot; then the method raises (the default method does not depend on
+       MUMPS's count).
     3. ``N_R = range((I - G A) X)``, ``N_L = range((I - G^T A^T) Y)`` for
        random blocks X, Y of d + 4 columns (these are oblique projectors onto
        the null spaces, so a block wider than the nullity captures all of it,
@@ -48,15 +50,21 @@ class LuPinv(SubspaceMethod):
        ``A^+`` is symmetric and its eigenvectors are A's singular vectors, so
        :func:`~granfail.spectrum.block_krylov.largest_eigenpairs` runs on it,
        one multi-right-hand-side solve per step (``<prefix>pinv_block_size``,
-       default 12 or the number of values wanted if more; ``_tol`` 1e-8
+       default 0: half the values wanted, at least 4; ``_tol`` 1e-8
        relative to the eigenvalue of A^+; ``_max_it`` 40 steps, which bounds
        the basis at 41 blocks; ``<prefix>pinv_block false`` for Lanczos
        instead), then one more application of A^+ to the Ritz vectors. Only
        the requested values must converge; the two extra are a guard for
-       the Rayleigh-Ritz step. Measured at N = 65536 (prepared): 10-11
-       steps, residuals 1e-11 sigma_max after the last application (tol
-       1e-8 without it gave 1.4e-8 sigma_max at N = 16384, tol 1e-6 with it
-       1.7e-9), where Lanczos took 302 single solves.
+       the Rayleigh-Ritz step. Why half: a MUMPS solve costs per column
+       49, 16, 12.5 and 9.5 ms for blocks of 1, 4, 10 and 60 columns
+       (N = 16384, 2.3e6 factor entries: the triangular solves on 2D
+       fronts run near 1 GFlop/s), while a block of b needs more steps as
+       b shrinks; measured at N = 65536 (prepared, 10 values wanted, four
+       interleaved repeats): b = 10 in 11 steps, 3.5 times one LU; b = 5
+       in 15 steps, 2.8; b = 4 in 16, 2.8; b = 6 in 13, 2.9. Residuals
+       1e-11 sigma_max after the last application (tol 1e-8 without it
+       gave 1.4e-8 sigma_max at N = 16384, tol 1e-6 with it 5e-9), where
+       Lanczos took 302 single solves.
        For any G with ``A G A = A``, ``A^+ = (A^+ A) G (A A^+)``, and
        ``A^+ A``, ``A A^+`` are the orthogonal projectors
        ``P_row = I - N_R N_R^T``, ``P_col = I - N_L N_L^T``. G inverts MUMPS's
@@ -73,12 +81,14 @@ class LuPinv(SubspaceMethod):
         self.U = None
         self.null = None
         self.pinv_solves = None
+        self.block_size = None  # of step 4's block Krylov, once it has run
         self.symmetric = is_symmetric(A, smax)
         # step 4 on a symmetric A: block Krylov (one MatMatSolve per step), defaults in the docstring
-        self.knobs_block = {"on": knob(opts, "pinv_block", True), "size": knob(opts, "pinv_block_size", 12),
+        self.knobs_block = {"on": knob(opts, "pinv_block", True), "size": knob(opts, "pinv_block_size", 0),
                             "tol": knob(opts, "pinv_block_tol", 1e-8), "max_it": knob(opts, "pinv_block_max_it", 40)}
-        if self.knobs_block["size"] < 1 or self.knobs_block["max_it"] < 1 or not self.knobs_block["tol"] > 0:
-            raise SpectrumError(f"lu_pinv: -{opts.prefix}pinv_block_size and _max_it must be >= 1, _tol > 0")
+        if self.knobs_block["size"] < 0 or self.knobs_block["max_it"] < 1 or not self.knobs_block["tol"] > 0:
+            raise SpectrumError(f"lu_pinv: -{opts.prefix}pinv_block_size must be >= 0 (0: automatic), "
+                                "_max_it >= 1, _tol > 0")
         # a symmetric A is factored as L D L^T (step 1): the same null pivots and generalised inverse,
         # from half the factor storage (measured at N = 65536, prepared: 12.0e6 entries against 23.6e6,
         # factorisation 2.2 s against 2.75 s)
@@ -109,13 +119,12 @@ class LuPinv(SubspaceMethod):
             out[:, j] = gather(y)
         return out
 
-    def _check_generalised_inverse(self):
-        """Step 2: raise when G is not a generalised inverse (MUMPS's null-pivot count is wrong)."""
-        A = self.A
-        with self.timer("ginverse_check"):
-            z = random_block(self.n, 1, 7)
-            az = apply(A, z)
-            err = np.linalg.norm(apply(A, self._solve_block(az)) - az) / np.linalg.norm(az)
+    def _check_generalised_inverse(self, AB: np.ndarray, AX_norm: float):
+        """Step 2: raise when G is not a generalised inverse (MUMPS's null-pivot count is wrong).
+
+        ``AB = A (G A X - X) = A G A X - A X`` for the random block X of step 3
+        (``AX_norm = |A X|_F``): the check costs one sparse product, no solve of its own."""
+        err = np.linalg.norm(AB) / AX_norm
         if not np.isfinite(err) or err > 1e-6:
             raise SpectrumError(
                 f"lu_pinv: the MUMPS factorisation with {self.null_dim_mumps} null pivots is not a generalised "
@@ -147,9 +156,13 @@ class LuPinv(SubspaceMethod):
         for j0, j1, Xc in random_chunks(n, p, seed, 64):
             AX[:, j0:j1] = apply(A, Xc, transpose=transpose)
         B = self._solve_block(AX, transpose=transpose)
+        AX_norm = np.linalg.norm(AX)
         del AX
         for j0, j1, Xc in random_chunks(n, p, seed, 64):
             B[:, j0:j1] -= Xc
+        if not transpose:
+            with self.timer("ginverse_check"):
+                self._check_generalised_inverse(apply(A, B), AX_norm)
         with self.timer("null_orthonormalise"):
             Q, R = range_basis(B)
         del B
@@ -180,10 +193,11 @@ class LuPinv(SubspaceMethod):
             return Y
 
         with self.timer("block_krylov"):
-            b = max(knobs["size"], want)
+            b = knobs["size"] or max(4, -(-want // 2))  # step 4 says why half of want
             X0 = random_block(self.n, b, 17)
             res = largest_eigenpairs(op, X0 - NR @ (NR.T @ X0), want, knobs["tol"], knobs["max_it"], need)
         self.its += res.steps
+        self.block_size = b
         self.pinv_solves = res.products + want
         if res.converged < need:
             p = opts.prefix
@@ -238,8 +252,7 @@ class LuPinv(SubspaceMethod):
         return Va, Ua
 
     def right(self, nev):
-        self._check_generalised_inverse()
-        NR, NL, sR = self._null_spaces()
+        NR, NL, sR = self._null_spaces()  # steps 2 and 3
         self.null = (NR, NL, sR)
         want = min(max(1, nev - NR.shape[1]) + 2, self.n - NR.shape[1])
         if self.symmetric and self.knobs_block["on"]:
@@ -266,6 +279,8 @@ class LuPinv(SubspaceMethod):
         out["factorisation"] = "ldlt" if self.ldlt else "lu"
         if self.pinv_solves is not None:
             out["pinv_solves"] = self.pinv_solves
+        if self.block_size is not None:
+            out["block_size"] = self.block_size
         return out
 
     def destroy(self):

@@ -12,7 +12,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .._petsc import SolverOptions
+from .._petsc import SolverOptions, option_string
 
 #: default relative null threshold: sigma < NULL_RTOL * sigma_max is null (B4)
 NULL_RTOL = 1e-10
@@ -160,10 +160,12 @@ class Knobs:
 
 
 def knob(opts: SolverOptions, name: str, default):
-    """A knob from the options database (``-<prefix><name>``, marked used), or ``default``."""
-    raw = opts.user_value(name)
+    """A knob from the options database (``-<prefix><name>``, marked used), else from the caller's
+    ``parameters``, else ``default``."""
+    raw = opts.get(name)
     if raw is None:
         return default
+    raw = option_string(raw)
     try:
         if isinstance(default, bool):
             low = raw.strip().lower()
