@@ -98,9 +98,11 @@ class _Memory:
 # --------------------------------------------------------------------------- one LU, the reference cost
 
 def one_lu(A, reps):
-    """Median time of a MUMPS LU of A (ICNTL(24) = 1: null pivots allowed), its factor entries
+    """Median time of a MUMPS LU of A (ICNTL(24) = 1: null pivots allowed; ICNTL(7) the ordering of the
+    methods, granfail.petsc.MUMPS_ORDERING), its factor entries
     (INFOG(29)), MUMPS's memory (INFOG(22), MB, all ranks) and null-pivot count (INFOG(28))."""
     from granfail import _petsc
+    from granfail.petsc import MUMPS_ORDERING
     PETSc = _petsc.PETSc
     times, info = [], {}
     for _ in range(reps):
@@ -114,6 +116,8 @@ def one_lu(A, reps):
             pc.setFactorSolverType("mumps")
             pc.setFactorSetUpSolverType()
             F = pc.getFactorMatrix()
+            F.setOptionsPrefix("granfail_bench_lu_")
+            F.setMumpsIcntl(7, MUMPS_ORDERING)  # the ordering the methods' own factorisations use
             F.setMumpsIcntl(24, 1)
             F.setMumpsCntl(3, 1e-8)
             ksp.setFromOptions()
@@ -126,7 +130,8 @@ def one_lu(A, reps):
             # RINFOG(3): the flops of the elimination, the yardstick for the solver's dense work
             info = {"factor_mb": entries * 8 / 2 ** 20, "mumps_mb": float(F.getMumpsInfog(22)),
                     "lu_gflop": float(F.getMumpsRinfog(3)) / 1e9,
-                    "null_pivots": int(F.getMumpsInfog(28)), "lu_extra_rss_mb": mem.extra_mb}
+                    "null_pivots": int(F.getMumpsInfog(28)), "lu_extra_rss_mb": mem.extra_mb,
+                    "lu_ordering": int(F.getMumpsInfog(7))}
         finally:
             from granfail.petsc import release
             F = pc = None  # the factor's handles first, then reset and destroy (granfail.petsc.release)

@@ -195,6 +195,19 @@ def test_lu_pinv_on_a_symmetric_matrix_factored_as_ldlt_or_lu(known_symmetric, l
     check_result(a, Z, sv, ref, res)
 
 
+@pytest.mark.parametrize("order", [None, "0"])
+def test_lu_pinv_mumps_ordering_default_and_override(known, order):
+    """The factorisation uses MUMPS's AMF ordering (MUMPS_ORDERING) unless the options database asks
+    for another (here AMD, ICNTL(7) = 0); either meets the bounds."""
+    from test_spectrum import petsc_options
+    from granfail.petsc import MUMPS_ORDERING
+    a, Z, sv, ref = known
+    with petsc_options(**({} if order is None else {"granfail_svd_pinv_mat_mumps_icntl_7": order})):
+        res = smallest_singular_triplets(to_mat(a), NSV, method="lu_pinv")
+    assert res.details["ordering"] == (MUMPS_ORDERING if order is None else int(order))
+    check_result(a, Z, sv, ref, res)
+
+
 @pytest.mark.parametrize("block", [0, 1, 3, 12])
 def test_lu_pinv_block_krylov_of_any_width(known_symmetric, block):
     """Step 4's block Krylov meets the bounds with a block narrower than the values wanted (1 and 3:

@@ -97,6 +97,7 @@ class LuPinv(SubspaceMethod):
         with timer("lu"):
             self.ksp.setUp()
         self.null_dim_mumps = int(self.F.getMumpsInfog(28))
+        self.ordering = int(self.F.getMumpsInfog(7))  # MUMPS's code of the ordering it used (ICNTL(7))
         self.x, self.y = A.createVecs()
         self.r0, self.r1 = self.x.getOwnershipRange()
 
@@ -277,6 +278,7 @@ class LuPinv(SubspaceMethod):
     def details(self):
         out = super().details()
         out["factorisation"] = "ldlt" if self.ldlt else "lu"
+        out["ordering"] = self.ordering
         if self.pinv_solves is not None:
             out["pinv_solves"] = self.pinv_solves
         if self.block_size is not None:

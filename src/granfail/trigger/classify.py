@@ -200,11 +200,12 @@ def classify(before: Probe, after: Probe, during: list, overlaps: list, later: l
     if not stable:
         out.reason = f"neither rule decides: {why}"
         return out
-    examined = 0
+    examined, last = 0, None
     for lc in later:  # may be a generator: examined in order, stopping at the first that decides
         examined += 1
         m2, why2, _, _ = _unstable(lc.before, lc.after, lc.during, lc.overlaps, c)
         if not m2:
+            last = (lc.event, why2)
             continue
         early_rate = lc.early_rate
         out.early_rate = early_rate
@@ -223,4 +224,8 @@ def classify(before: Probe, after: Probe, during: list, overlaps: list, later: l
     out.reason = (f"stable after the trigger (v_th k v_th = {after.vthkvth_over_vthvth:.3g}, v_th k_tot v_th = "
                   f"{after.vthktotvth_over_vthvth:.3g}) and none of the {examined} later change(s) examined brings "
                   "a null mode or an instability")
+    if last is not None:
+        # the last one examined is the one the search of the rest found unstable, when it found one:
+        # why rules 1 and 2 still do not fire there is what a reader of a large packing needs
+        out.reason += f" (the last examined, event {last[0]}: {last[1]})"
     return out
