@@ -102,7 +102,7 @@ def one_lu(A, reps):
     methods, granfail.petsc.MUMPS_ORDERING), its factor entries
     (INFOG(29)), MUMPS's memory (INFOG(22), MB, all ranks) and null-pivot count (INFOG(28))."""
     from granfail import _petsc
-    from granfail.petsc import MUMPS_ORDERING
+    from granfail.petsc import mumps_setup
     PETSc = _petsc.PETSc
     times, info = [], {}
     for _ in range(reps):
@@ -117,13 +117,12 @@ def one_lu(A, reps):
             pc.setFactorSetUpSolverType()
             F = pc.getFactorMatrix()
             F.setOptionsPrefix("granfail_bench_lu_")
-            F.setMumpsIcntl(7, MUMPS_ORDERING)  # the ordering the methods' own factorisations use
             F.setMumpsIcntl(24, 1)
             F.setMumpsCntl(3, 1e-8)
             ksp.setFromOptions()
             with _Memory() as mem:
                 t0 = time.perf_counter()
-                ksp.setUp()
+                mumps_setup(ksp)  # the ordering the methods' own factorisations use
                 times.append(time.perf_counter() - t0)
             entries = int(F.getMumpsInfog(29))
             entries = -entries * 1e6 if entries < 0 else entries

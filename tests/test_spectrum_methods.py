@@ -226,3 +226,31 @@ def test_lu_pinv_factors_a_nonsymmetric_matrix_as_lu(known):
     with petsc_options(granfail_svd_pinv_ldlt="true"):
         res = smallest_singular_triplets(to_mat(a), NSV, method="lu_pinv")
     assert res.details["factorisation"] == "lu"
+
+
+def test_mumps_setup_applies_the_ordering_and_leaves_the_database_clean():
+    """On a 2D Laplacian of 14400 unknowns MUMPS's automatic choice is PORD with this build; the
+    factorisations here use MUMPS_ORDERING (AMF), through an options entry that exists only during
+    the set-up, and a user's entry under the prefix wins."""
+    import scipy.sparse as sps
+    from granfail._petsc import PETSc
+    from granfail.petsc import MUMPS_ORDERING, mumps_lu, mumps_setup, release
+    from granfail.stiffness import csr_to_petsc
+    m = 120
+    t = sps.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(m, m))
+    lap = (sps.kron(t, sps.eye(m)) + sps.kron(sps.eye(m), t)).tocsr()
+    A = csr_to_petsc(lap, PETSc.COMM_WORLD)
+    db = PETSc.Options()
+    for user, want in ((None, MUMPS_ORDERING), ("0", 0)):
+        if user is not None:
+            db.setValue("granfail_t_mat_mumps_icntl_7", user)
+        try:
+            ksp, F = mumps_lu(A, "granfail_t_", 1e-8)
+            mumps_setup(ksp)
+            assert F.getMumpsInfog(7) == want
+            F = None
+            release(ksp)
+        finally:
+            if user is not None:
+                db.delValue("granfail_t_mat_mumps_icntl_7")
+        assert not db.hasName("granfail_t_mat_mumps_icntl_7")

@@ -49,7 +49,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .contacts import ContactNetwork, is_sliding
-from .petsc import apply as apply_block, gather, mumps_null_pivot_detection, orthonormal, release
+from .petsc import apply as apply_block, gather, mumps_null_pivot_detection, mumps_setup, orthonormal, release
 from .records import Record
 from .scene import BOTTOM, LEFT, RIGHT, TOP
 from .stiffness import DofMap, Stiffness
@@ -396,7 +396,9 @@ def _bordered_solve(k: sp.csr_matrix, f: np.ndarray, Z: np.ndarray, Y: np.ndarra
             if checked:
                 # MUMPS null-pivot detection, relative to the norm of the matrix
                 mumps_null_pivot_detection(pc, BORDER_PIVOT_RTOL)
-            ksp.setUp()
+                mumps_setup(ksp)
+            else:
+                ksp.setUp()
             if checked and pc.getFactorMatrix().getMumpsInfog(28) > 0:
                 raise PinvError(singular.format(d))
             ksp.solve(b, x)

@@ -27,7 +27,7 @@ import numpy as np
 
 __all__ = ["gather", "apply", "orthonormal", "range_basis", "rayleigh_ritz", "random_block", "random_chunks",
            "project_out",
-           "ProjectedOperator", "mumps_lu", "mumps_null_pivot_detection", "mat_solve", "is_symmetric", "release",
+           "ProjectedOperator", "mumps_lu", "mumps_setup", "mumps_null_pivot_detection", "mat_solve", "is_symmetric", "release",
            "fmatmul", "GRAM_RTOL"]
 
 
@@ -280,34 +280,53 @@ class ProjectedOperator:
         self._apply(self.solve_t, x, y, self.Z_out, self.Z_in)
 
 
-#: MUMPS's fill-reducing ordering for every factorisation here (ICNTL(7) = 2, approximate minimum fill).
-#: The default (7, automatic) picks PORD with this MUMPS build (no METIS or SCOTCH inside it: asking
-#: for them gives PORD too), and AMF factored faster with fewer entries on every stiffness matrix
-#: measured, the same null pivots: N = 65536 prepared L D L^T 1.05 s against 1.8-1.95 s (11.4 M
-#: entries against 12.0 M), LU 1.78 s against 2.43 s, near failure LU 1.47 s against 2.02 s; N = 4096
-#: 0.04-0.06 s against 0.08-0.10 s (medians of 3, nothing else running). ``-<prefix>mat_mumps_icntl_7``
-#: overrides it.
+#: MUMPS's fill-reducing ordering for every factorisation here (ICNTL(7) = 2, approximate minimum fill;
+#: :func:`mumps_setup` applies it). The default (7, automatic) picks PORD from N ~ 4096 on with this
+#: MUMPS build (no METIS or SCOTCH inside it: asking for them gives PORD too), and AMF factored faster
+#: with fewer entries on every stiffness matrix measured, the same null pivots: N = 65536 prepared
+#: L D L^T 1.05 s against 1.8-1.95 s (11.4 M entries against 12.0 M), LU 1.78 s against 2.43 s, near
+#: failure LU 1.47 s against 2.02 s; N = 4096 0.04-0.06 s against 0.08-0.10 s (medians of 3, nothing
+#: else running). ``-<prefix>mat_mumps_icntl_7`` overrides it.
 MUMPS_ORDERING = 2
 
 
+def mumps_setup(ksp) -> None:
+    """``ksp.setUp()`` (the MUMPS factorisation of a KSP from :func:`mumps_lu`) with the ordering
+    :data:`MUMPS_ORDERING`, unless the options database sets one under the PC's prefix.
+
+    The ordering goes through the database for the duration of the set-up
+    only: PETSc 3.18 resets ICNTL(7) to its default when it reads the MUMPS
+    options at the factorisation, so MatMumpsSetIcntl before it is lost
+    (ICNTL(24) set the same way is kept)."""
+    PETSc = _PETSc()
+    db = PETSc.Options()
+    key = (ksp.getPC().getOptionsPrefix() or "") + "mat_mumps_icntl_7"
+    added = not db.hasName(key)
+    if added:
+        db.setValue(key, str(MUMPS_ORDERING))
+    try:
+        ksp.setUp()
+    finally:
+        if added:
+            db.delValue(key)
+
+
 def mumps_null_pivot_detection(pc, rtol: float):
-    """Switch on MUMPS's null-pivot detection for an LU/Cholesky ``pc`` whose solver type is mumps,
-    with the ordering :data:`MUMPS_ORDERING`.
+    """Switch on MUMPS's null-pivot detection for an LU/Cholesky ``pc`` whose solver type is mumps.
 
     ICNTL(24) = 1 and CNTL(3) = ``rtol``: MUMPS then treats a pivot as null
     when its row is below ``rtol`` times the norm of the (preprocessed)
     matrix, i.e. relative to the scale of A, which makes the count
     independent of units. Returns the factor Mat; after ``setUp`` its
     INFOG(28) is the number of null pivots and INFOG(7) the ordering used.
-    The options database (``-<prefix>mat_mumps_icntl_*``) wins over both
-    settings: PETSc reads it when it factors.
+    The options database (``-<prefix>mat_mumps_icntl_*``, read when PETSc
+    factors) wins over these settings.
     """
     pc.setFactorSetUpSolverType()
     F = pc.getFactorMatrix()
     # the factor made this early has no options prefix of its own, and PETSc reads the MUMPS options
     # under the factor's prefix: without this line -<prefix>mat_mumps_* never reached MUMPS
     F.setOptionsPrefix(pc.getOptionsPrefix())
-    F.setMumpsIcntl(7, MUMPS_ORDERING)
     F.setMumpsIcntl(24, 1)
     F.setMumpsCntl(3, rtol)
     return F

@@ -11,7 +11,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .._petsc import SolverOptions
-from ..petsc import apply, is_symmetric, mumps_lu, rayleigh_ritz, release
+from ..petsc import apply, is_symmetric, mumps_lu, mumps_setup, rayleigh_ritz, release
 from .cross_sinvert import CrossSinvert
 from .cyclic_sinvert import CyclicSinvert
 from .lu_pinv import LuPinv
@@ -89,7 +89,7 @@ def mumps_null_pivots(A, rtol: float, prefix: str, timer=None) -> int:
     try:
         ksp, F = mumps_lu(A, prefix + "check_", rtol)
         t0 = time.perf_counter()
-        ksp.setUp()
+        mumps_setup(ksp)
         if timer is not None:
             timer.t["mumps_lu"] = time.perf_counter() - t0
             entries = int(F.getMumpsInfog(29))  # negative: in millions

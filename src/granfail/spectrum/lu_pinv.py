@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..petsc import (ProjectedOperator, apply, fmatmul, gather, is_symmetric, mat_solve, mumps_lu, orthonormal,
+from ..petsc import (ProjectedOperator, apply, fmatmul, gather, is_symmetric, mat_solve, mumps_lu, mumps_setup,
+                     orthonormal,
                      random_block, random_chunks, range_basis, rayleigh_ritz, release)
 from .block_krylov import largest_eigenpairs
 from .krylov import configure_and_solve
@@ -95,7 +96,7 @@ class LuPinv(SubspaceMethod):
         self.ldlt = knob(opts, "pinv_ldlt", True) and self.symmetric
         self.ksp, self.F = mumps_lu(A, opts.prefix + "pinv_", knobs.mumps_null_rtol, opts, symmetric=self.ldlt)
         with timer("lu"):
-            self.ksp.setUp()
+            mumps_setup(self.ksp)
         self.null_dim_mumps = int(self.F.getMumpsInfog(28))
         self.ordering = int(self.F.getMumpsInfog(7))  # MUMPS's code of the ordering it used (ICNTL(7))
         self.x, self.y = A.createVecs()
