@@ -31,8 +31,9 @@ class LuPinv(SubspaceMethod):
        the fixed factorisation. A symmetric A is factored as L D L^T
        (MUMPS SYM = 2; ``<prefix>pinv_ldlt false`` for LU): half the factor
        storage and the same null pivots.
-    2. Check ``|A G A X - A X|_F <= 1e-6 |A X|_F`` for the random block X of
-       step 3 (one sparse product on that step's solve, no solve of its own):
+    2. Check ``|A G A X - A X|_F <= 1e-6 |A X|_F`` for the first four columns
+       of the random block X of step 3 (a sparse product on that step's
+       solve, no solve of its own):
        G must be a generalised inverse, which fails when MUMPS missed a null
        pivot; then the method raises (the default method does not depend on
        MUMPS's count).
@@ -124,8 +125,9 @@ class LuPinv(SubspaceMethod):
     def _check_generalised_inverse(self, AB: np.ndarray, AX_norm: float):
         """Step 2: raise when G is not a generalised inverse (MUMPS's null-pivot count is wrong).
 
-        ``AB = A (G A X - X) = A G A X - A X`` for the random block X of step 3
-        (``AX_norm = |A X|_F``): the check costs one sparse product, no solve of its own."""
+        ``AB = A (G A X - X) = A G A X - A X`` for (the first columns of) the
+        random block X of step 3 (``AX_norm = |A X|_F`` of the same columns):
+        the check costs a sparse product, no solve of its own."""
         err = np.linalg.norm(AB) / AX_norm
         if not np.isfinite(err) or err > 1e-6:
             raise SpectrumError(
@@ -158,13 +160,16 @@ class LuPinv(SubspaceMethod):
         for j0, j1, Xc in random_chunks(n, p, seed, 64):
             AX[:, j0:j1] = apply(A, Xc, transpose=transpose)
         B = self._solve_block(AX, transpose=transpose)
-        AX_norm = np.linalg.norm(AX)
+        AX_c_norm = np.linalg.norm(AX[:, :min(4, p)])
         del AX
         for j0, j1, Xc in random_chunks(n, p, seed, 64):
             B[:, j0:j1] -= Xc
         if not transpose:
             with self.timer("ginverse_check"):
-                self._check_generalised_inverse(apply(A, B), AX_norm)
+                # on the first few columns: near failure B has hundreds, and A B costs a sparse product
+                # per column (0.64 s at N = 65536 with 248 columns), where four already test G
+                c = min(4, p)
+                self._check_generalised_inverse(apply(A, B[:, :c]), AX_c_norm)
         with self.timer("null_orthonormalise"):
             Q, R = range_basis(B)
         del B
