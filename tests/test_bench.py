@@ -25,6 +25,8 @@ def _script(name, *args, cwd):
     ("bench_dem.py", ["--n-list", "16 256"]),
     ("bench_dem.py", ["--repeat", "0"]),
     ("bench_dem.py", ["-granfail_svd_eps_monitor"]),       # no PETSc options: the DEM benchmark runs no solver
+    ("bench_cores.py", ["--repeat", "0"]),
+    ("bench_cores.py", ["--reapeat", "2"]),
 ])
 def test_bad_arguments_exit_2_and_write_nothing(tmp_path, name, args):
     r = _script(name, *args, "--json", str(tmp_path / "out.json"), cwd=tmp_path)
@@ -73,3 +75,14 @@ def test_bench_dem_small_run(tmp_path):
     d = json.loads(out.read_text())
     assert [x["n"] for x in d["stepping"]] == [16, 64]
     assert d["stepping"][0]["us_per_step"] > 0 and "us/step" in r.stdout
+
+
+def test_bench_cores_small_run(tmp_path):
+    """One alternation of a short DEM run alone and as a pair: the JSON has both times and the bound."""
+    out = tmp_path / "cores.json"
+    r = _script("bench_cores.py", "--repeat", "1", "--n", "16", "--t-max", "5", "--json", str(out), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    assert len(doc["alone_s"]) == len(doc["pair_s"]) == 1 and doc["alone_s"][0] > 0
+    assert doc["throughput_bound_2_ranks"] == pytest.approx(2 / doc["slowdown_median"])
+    assert "two ranks can give at most" in r.stdout
