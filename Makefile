@@ -51,6 +51,7 @@ test-slow: setup
 bench: setup
 	OPENBLAS_NUM_THREADS=1 $(PY) scaling/bench_dem.py
 	OPENBLAS_NUM_THREADS=1 $(PY) scaling/bench_svd.py
+	OPENBLAS_NUM_THREADS=1 $(PY) scaling/bench_cores.py
 	timeout 1800 env OPENBLAS_NUM_THREADS=1 $(MPIRUN) -n 2 $(PY) scaling/bench_svd.py --n-list 16384,65536 \
 	    --kinds prepared,near_failure,many_null --methods auto --json scaling/results/svd_2ranks.json \
 	    --chart none --compare scaling/results/svd.json

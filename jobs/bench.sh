@@ -11,6 +11,8 @@ mkdir -p scaling/results
 export OPENBLAS_NUM_THREADS=1
 .venv/bin/python scaling/bench_dem.py --repeat 5
 .venv/bin/python scaling/bench_svd.py
+# how much a core slows down while the other runs the same job: the bound on two-rank throughput
+.venv/bin/python scaling/bench_cores.py
 # the default method on two ranks, checked against the one-rank null dimensions and values
 export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1
 timeout 1800 mpirun -n 2 .venv/bin/python scaling/bench_svd.py --n-list 16384,65536 \
