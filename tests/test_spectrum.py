@@ -416,3 +416,25 @@ def test_repeated_solves_do_not_accumulate_factors(dem_matrices):
     grown_kb = rss_kb() - before
     A.destroy()
     assert grown_kb < 0.25 * 25 * factor_kb, (grown_kb, factor_kb)
+
+
+def test_is_symmetric_entry_by_entry():
+    """is_symmetric compares stored entries pairwise at 1e-14 of the scale: rounding-level asymmetry
+    passes, a larger one or an entry stored on one side only does not (the nonsymmetric paths,
+    slower but right, are then taken)."""
+    base = sp.random(40, 40, density=0.2, random_state=3)
+    s = (base + base.T + sp.eye(40)).tocsr()
+    assert is_symmetric(to_mat(s), 1.0)
+    i, j = next((i, j) for i, j in zip(*s.nonzero()) if i < j)   # an entry stored on both sides
+    t = s.tolil()
+    t[i, j] = s[i, j] + 1e-16           # below 1e-14 of the scale 1
+    assert is_symmetric(to_mat(t.tocsr()), 1.0)
+    t[i, j] = s[i, j] + 1e-12           # above it
+    assert not is_symmetric(to_mat(t.tocsr()), 1.0)
+    assert is_symmetric(to_mat(t.tocsr()), 1e3)   # the same difference against a larger scale
+    u = s.tolil()
+    k, l = next((a, b) for a in range(40) for b in range(a + 1, 40) if s[a, b] == 0)
+    u[k, l], u[l, k] = 0.5, 0.0          # 0.5 stored on one side, nothing on the other
+    u = u.tocsr()
+    u.eliminate_zeros()
+    assert not is_symmetric(to_mat(u), 1.0)
