@@ -297,18 +297,11 @@ def mumps_setup(ksp) -> None:
     The ordering goes through the database for the duration of the set-up
     only: PETSc 3.18 resets ICNTL(7) to its default when it reads the MUMPS
     options at the factorisation, so MatMumpsSetIcntl before it is lost
-    (ICNTL(24) set the same way is kept)."""
-    PETSc = _PETSc()
-    db = PETSc.Options()
-    key = (ksp.getPC().getOptionsPrefix() or "") + "mat_mumps_icntl_7"
-    added = not db.hasName(key)
-    if added:
-        db.setValue(key, str(MUMPS_ORDERING))
-    try:
+    (ICNTL(24) set the same way is kept). The PC's prefix must be one of
+    the project's (``granfail_...``)."""
+    from ._petsc import SolverOptions
+    with SolverOptions(ksp.getPC().getOptionsPrefix() or "", {"mat_mumps_icntl_7": MUMPS_ORDERING}).inserted():
         ksp.setUp()
-    finally:
-        if added:
-            db.delValue(key)
 
 
 def mumps_null_pivot_detection(pc, rtol: float):
