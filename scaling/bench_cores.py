@@ -42,6 +42,7 @@ def _wait(procs) -> None:
 
 def measure(repeat: int, n: int, t_max: float) -> dict:
     alone, pairs = [], []
+    load_before = list(os.getloadavg())
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeat):
             t0 = time.perf_counter()
@@ -56,7 +57,7 @@ def measure(repeat: int, n: int, t_max: float) -> dict:
     s = statistics.median(slow)
     return {"benchmark": "cores", "n": n, "t_max": t_max, "repeat": repeat, "alone_s": alone, "pair_s": pairs,
             "slowdown_per_repeat": slow, "slowdown_median": s, "throughput_bound_2_ranks": 2.0 / s,
-            "host_cpus": os.cpu_count(), "load_before": list(os.getloadavg()),
+            "host_cpus": os.cpu_count(), "load_before": load_before,
             "when": time.strftime("%Y-%m-%d %H:%M")}
 
 
