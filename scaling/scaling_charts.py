@@ -23,6 +23,7 @@ N with at least three seeds (least squares in log-log on the medians).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import statistics
@@ -39,13 +40,9 @@ SIZING_N = (16384, 65536, 262144, 1048576)
 
 
 def _stat(values) -> dict:
-    """mean, sd, standard error and count of the finite values."""
-    xs = [float(v) for v in values if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)]
-    if not xs:
-        return {"n": 0, "mean": None, "sd": None, "sem": None, "median": None}
-    sd = statistics.stdev(xs) if len(xs) > 1 else None
-    return {"n": len(xs), "mean": statistics.fmean(xs), "sd": sd,
-            "sem": sd / math.sqrt(len(xs)) if sd is not None else None, "median": statistics.median(xs)}
+    """mean, sd, standard error, median and count of the finite values (granfail.table.sample_stats)."""
+    from granfail.table import sample_stats
+    return dataclasses.asdict(sample_stats(values))
 
 
 def _loc(s: dict, key: str):

@@ -20,7 +20,7 @@ from granfail.params import SceneParams
 from granfail.petsc import is_symmetric
 from granfail.protocols import LoadingProtocol, PreparationProtocol, load, prepare
 from granfail.spectrum import (METHODS, RESIDUAL_RTOL, SMALL_RTOL, SpectrumError,
-                               dense_singular_triplets, smallest_singular_triplets)
+                               dense_singular_triplets, dense_spectrum_and_pinv, smallest_singular_triplets)
 from granfail.stiffness import assemble_coo, csr_to_petsc, dof_map
 
 SHORT_PREP = PreparationProtocol(compress_time=6.0, settle_time=6.0)
@@ -361,6 +361,35 @@ def test_dense_reference_shape_and_errors():
         dense_singular_triplets(np.ones((2, 3)), 1)
     with pytest.raises(ValueError, match="nsv"):
         smallest_singular_triplets(to_mat(a), 0)
+
+
+def test_dense_pinv_shares_the_svd_and_the_null_cut():
+    # a nonsymmetric matrix with singular values 1 ... 10 and a 3-dimensional null space, built
+    # from exact orthogonal factors: its pseudo-inverse is known in closed form
+    rng = np.random.default_rng(11)
+    n, null = 24, 3
+    q1, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    q2, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    s = np.concatenate([np.zeros(null), np.linspace(1.0, 10.0, n - null)])
+    a = q1 @ np.diag(s) @ q2.T
+    b = rng.normal(size=n)
+    inv = np.concatenate([np.zeros(null), 1 / s[null:]])
+    exact = q2 @ (inv * (q1.T @ b))
+    res, x = dense_spectrum_and_pinv(a, b, nsv=2)
+    assert res.null_dim == null and res.values.size == null + 1
+    # backward-stable SVD: relative error a modest multiple of n * eps * cond (cond = 10 on the range)
+    assert np.linalg.norm(x - exact) <= 100 * n * np.finfo(float).eps * 10 * np.linalg.norm(exact)
+    assert np.abs(res.right[:, :null].T @ x).max() <= 100 * n * np.finfo(float).eps * np.linalg.norm(x)
+    # several right-hand sides at once give the same columns
+    _, xx = dense_spectrum_and_pinv(a, np.column_stack([b, 2 * b]), nsv=2)
+    np.testing.assert_allclose(xx[:, 1], 2 * x, rtol=0, atol=100 * n * np.finfo(float).eps * np.linalg.norm(x))
+    # the cut is null_rtol * sigma_max: a value just above it is inverted, one below is null
+    d = np.diag([1.0, 2e-12, 5e-13])
+    r2, y = dense_spectrum_and_pinv(d, np.ones(3), nsv=1, null_rtol=1e-12)
+    assert r2.null_dim == 1 and np.isclose(y[1], 0.5e12) and y[2] == 0.0
+    assert dense_spectrum_and_pinv(d, None, nsv=1)[1] is None
+    with pytest.raises(ValueError, match="rhs has 2 rows"):
+        dense_spectrum_and_pinv(d, np.ones(2))
 
 
 def test_lu_pinv_refuses_a_wrong_null_pivot_count():

@@ -42,12 +42,14 @@ import dataclasses
 import json
 import math
 import os
+import statistics
 import sys
 from dataclasses import dataclass, field
 
 from . import paper_values as PV
 
-__all__ = ["register", "TableError", "TableReport", "GroupTable", "CountRow", "MeanRow", "collect", "tabulate",
+__all__ = ["register", "TableError", "TableReport", "GroupTable", "CountRow", "MeanRow", "SampleStats",
+           "sample_stats", "collect", "tabulate",
            "wilson_interval", "fisher_p", "welch_p", "poisson_p", "CONFIDENCE", "format_report"]
 
 #: confidence level of the binomial intervals: one standard deviation of a normal
@@ -79,6 +81,29 @@ def _number(v) -> float | None:
         return None
     v = float(v)
     return v if math.isfinite(v) else None
+
+
+@dataclass(frozen=True)
+class SampleStats:
+    """Count, mean, sample standard deviation, standard error of the mean
+    and median of the finite numbers of a sample (None where undefined)."""
+
+    n: int
+    mean: float | None
+    sd: float | None
+    sem: float | None
+    median: float | None
+
+
+def sample_stats(values) -> SampleStats:
+    """:class:`SampleStats` of the finite real numbers among ``values``
+    (bools, None, NaN, inf and non-numbers are left out)."""
+    xs = [x for x in (_number(v) for v in values) if x is not None]
+    if not xs:
+        return SampleStats(0, None, None, None, None)
+    sd = statistics.stdev(xs) if len(xs) > 1 else None
+    return SampleStats(len(xs), statistics.fmean(xs), sd, sd / math.sqrt(len(xs)) if sd is not None else None,
+                       statistics.median(xs))
 
 
 @dataclass
@@ -199,9 +224,9 @@ def _mean_row(name: str, values: list, size: int, paper: PV.Stat | None = None, 
     ``paper_n`` packings), the p-value of Welch's test where the paper gives a spread, else, for
     ``counts`` (integers per packing), of the Poisson rate test."""
     xs = [x for x in (_number(v) for v in values) if x is not None]
-    mean = sum(xs) / len(xs) if xs else None
-    sd = math.sqrt(sum((x - mean) ** 2 for x in xs) / (len(xs) - 1)) if len(xs) > 1 else None
-    row = MeanRow(name=name, mean=mean, sd=sd, used=len(xs), missing=size - len(xs))
+    st = sample_stats(xs)
+    mean, sd = st.mean, st.sd
+    row = MeanRow(name=name, mean=mean, sd=sd, used=st.n, missing=size - st.n)
     if paper is not None:
         row.paper_mean, row.paper_sd, row.paper_source = paper.mean, paper.sd, paper.source
         if paper_n and xs:

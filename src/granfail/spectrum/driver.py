@@ -337,14 +337,34 @@ def dense_singular_triplets(A_dense, nsv: int = 10, null_rtol: float = NULL_RTOL
     (as the sparse driver does). ``A_dense`` is a numpy array or anything
     with ``toarray()``.
     """
+    return dense_spectrum_and_pinv(A_dense, None, nsv, null_rtol)[0]
+
+
+def dense_spectrum_and_pinv(A_dense, rhs, nsv: int = 10, null_rtol: float = NULL_RTOL):
+    """:func:`dense_singular_triplets` and ``A^+ rhs`` from the same SVD.
+
+    The pseudo-inverse inverts exactly the singular values the result does
+    not count as null (``sigma >= null_rtol * sigma_max``), so the velocity
+    it gives and the null space reported are complementary by construction
+    (numpy.linalg.pinv would cost a second SVD and cut at ``>`` instead).
+    ``rhs`` None: the second item is None.
+    """
     t0 = time.perf_counter()
     a = np.asarray(A_dense.toarray() if hasattr(A_dense, "toarray") else A_dense, dtype=float)
     if a.ndim != 2 or a.shape[0] != a.shape[1]:
         raise ValueError(f"the matrix must be square, got shape {a.shape}")
     if not (isinstance(nsv, (int, np.integer)) and nsv >= 1):
         raise ValueError(f"nsv={nsv!r}: must be a positive integer")
+    if rhs is not None:
+        rhs = np.asarray(rhs, dtype=float)
+        if rhs.shape[0] != a.shape[0]:
+            raise ValueError(f"rhs has {rhs.shape[0]} rows, the matrix {a.shape[0]}")
     u, s, vt = np.linalg.svd(a)
     smax = float(s[0]) if s.size else 0.0
+    x = None
+    if rhs is not None:
+        keep = s >= null_rtol * smax          # the complement of null_count's set
+        x = vt[keep].T @ ((u[:, keep].T @ rhs) / (s[keep] if rhs.ndim == 1 else s[keep, None]))
     order = np.argsort(s, kind="stable")
     s, u, v = s[order], u[:, order], vt.T[:, order]
     null_all = null_count(s, smax, null_rtol)
@@ -354,4 +374,4 @@ def dense_singular_triplets(A_dense, nsv: int = 10, null_rtol: float = NULL_RTOL
     return SpectrumResult(values=s, right=v, left=u, residuals=res, sigma_max=smax, null_rtol=null_rtol,
                           null_dim=null_count(s, smax, null_rtol), null_dim_mumps=None, converged=True,
                           solver="dense LAPACK gesdd (numpy.linalg.svd)", wall_time=time.perf_counter() - t0,
-                          nsv_requested=int(nsv), method="dense", grown=k > nsv)
+                          nsv_requested=int(nsv), method="dense", grown=k > nsv), x

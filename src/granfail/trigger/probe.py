@@ -138,11 +138,12 @@ def _or_nan(x) -> float:
     return math.nan if x is None else float(x)
 
 
-def _dense_spectrum(k_csr, net, dofs, null_rtol):
-    from ..spectrum import dense_singular_triplets
-    res = dense_singular_triplets(k_csr.toarray(), nsv=1, null_rtol=null_rtol)
+def _dense_spectrum(k_csr, net, dofs, null_rtol, fdot):
+    """LAPACK path: the null modes and v_th = k^+ fdot from one SVD."""
+    from ..spectrum import dense_spectrum_and_pinv
+    res, vth = dense_spectrum_and_pinv(k_csr, fdot, nsv=1, null_rtol=null_rtol)
     modes = classify_null_modes(res.right[:, :res.null_dim], net, dofs)
-    return res, modes
+    return res, modes, vth
 
 
 def _unanalysable(dofs) -> str:
@@ -202,8 +203,7 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
     if dense:
         k, kg = assemble_coo(net, law, dofs)
         stf = Stiffness(k=None, k_geo=None, dofs=dofs, k_csr=k, k_geo_csr=kg)
-        res, modes = _dense_spectrum(k, net, dofs, NULL_RTOL)
-        vth = np.linalg.pinv(k.toarray(), rcond=NULL_RTOL) @ fdot
+        res, modes, vth = _dense_spectrum(k, net, dofs, NULL_RTOL, fdot)
     else:
         if before_solves is not None:
             before_solves()
