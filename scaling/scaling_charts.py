@@ -81,7 +81,8 @@ def gather(folders) -> dict:
                                   "high": r.high} for r in g.kinds},
                "null_modes": {r.name: {"mean": r.mean, "sd": r.sd, "used": r.used, "paper": r.paper_mean}
                               for r in g.null_modes}}
-        for key in ("R_trigger", "t_trigger", "beta_total_fit", "beta_best_fit", "beta_theory", "H_initial"):
+        for key in ("R_trigger", "t_trigger", "beta_total_fit", "beta_best_fit", "beta_theory", "H_initial",
+                    "v_along_vth_before", "v_along_vth_at", "v_along_vth_during", "cos_v_vth_during"):
             row[key] = _stat(s.get(key) for s in ss)
         # N PR: the number of grains taking part (see granfail.trigger.localisation)
         row["grains_in_motion"] = _stat((_loc(s, "pr_motion") or math.nan) * s["n"] for s in ss)
@@ -292,7 +293,7 @@ def chart_trigger(data, path):
 
 def chart_localisation(data, path):
     plt = _plt()
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(16, 4.2))
     g = [x for x in data["groups"] if x["grains_in_motion"]["n"]]
     _mean_panel(a, g, "grains_in_motion", "motion 0.2 after the trigger")
     _mean_panel(a, g, "grains_in_mode", "triggering mode", shift=1.05)
@@ -308,6 +309,21 @@ def chart_localisation(data, path):
     b.set_ylim(-0.02, 1.02)
     # P(rel > r) = (1 - r)^2 for a point uniform in a square: mean 1/3
     b.set_title("dotted: 1/3, the mean for a point uniform in a square box")
+    # the DEM velocity along the quasi-static one (granfail.trigger.probe.quasistatic_ratio)
+    q = [x for x in data["groups"] if x.get("v_along_vth_during", {}).get("n")]
+    for key, label, sh in (("v_along_vth_before", "t_trigger - 0.2", 0.95), ("v_along_vth_at", "just after", 1.0),
+                           ("v_along_vth_during", "t_trigger + 0.2", 1.05)):
+        _mean_panel(c, [x for x in q if x[key]["n"]], key, label, shift=sh)
+    c.axhline(1.0, color="k", ls=":", lw=1)
+    c.set_xscale("log", base=2)
+    c.set_xlabel("N")
+    c.set_yscale("symlog", linthresh=1.0)   # a motion against v_th is negative
+    c.set_ylabel("(v . v_th) / (v_th . v_th)")
+    c.set_title("DEM motion along v_th, units of v_th (dotted: quasi-static)", fontsize=9)
+    if q:
+        c.legend(fontsize=8)
+    else:
+        c.text(0.5, 0.5, "not in these summaries", ha="center", transform=c.transAxes)
     _save(plt, fig, path)
 
 
@@ -376,7 +392,11 @@ def markdown(data: dict) -> str:
     for key, label in (("R_trigger", "R_trigger"), ("t_trigger", "t_trigger"), ("beta_total_fit", "beta (total fit)"),
                        ("beta_theory", "beta (Eq. 28)"), ("H_initial", "H at the loading start"),
                        ("grains_in_motion", "grains in motion (N PR)"), ("grains_in_mode", "grains in mode (N PR)"),
-                       ("wall_distance_rel", "wall distance / half side")):
+                       ("wall_distance_rel", "wall distance / half side"),
+                       ("v_along_vth_before", "v along v_th / v_th, t_trigger - 0.2"),
+                       ("v_along_vth_at", "v along v_th / v_th, just after"),
+                       ("v_along_vth_during", "v along v_th / v_th, t_trigger + 0.2"),
+                       ("cos_v_vth_during", "cos(v, v_th), t_trigger + 0.2")):
         out.append(f"| {label} | " + " | ".join(_ms(x[key], 3) for x in g) + " |")
     out += ["", "## Cost per seed (median wall time, s, as run)", "", head]
     for key, label in (("cost_dem", "DEM"), ("cost_analysis", "trigger analysis"), ("steps", "steps")):

@@ -290,6 +290,40 @@ def test_probe_sparse_path_agrees_with_lapack(failed_run):
         assert abs(getattr(sparse, k) - getattr(dense, k)) <= bound * abs(getattr(dense, k)) + 1e-300, k
 
 
+def test_quasistatic_ratio_of_a_probe(failed_run):
+    """probe.v_along_vth measures the DEM velocity along v_th in units of v_th: a state given
+    exactly 3 v_th (k does not depend on the velocities, so v_th is unchanged) gives 3 and cosine
+    1; a velocity orthogonal to v_th gives 0; a state at rest gives NaN."""
+    import dataclasses
+    from granfail.trigger.probe import quasistatic_ratio
+    out, o = failed_run
+    with RunFile(out) as rf:
+        proto = loading_protocol_from_dict(rf.meta["loading"])
+        name = [r[0] for r in rf.snapshot_info() if r[3] == "pre_failure"][0]
+        state, t0, params = rf.snapshot(name), rf.t_start, rf.params
+    ref = probe_state(state, params, proto, t0, spectrum=True)
+
+    def moving(full):
+        n = state.n
+        g = full[:3 * n].reshape(n, 3)
+        return dataclasses.replace(state, vel=g[:, :2].copy(), omega=g[:, 2] / state.radius,
+                                   wall_vel=full[3 * n:].copy())
+    vth = ref.vth_full
+    p3 = probe_state(moving(3.0 * vth), params, proto, t0)
+    eps = np.finfo(float).eps
+    assert abs(p3.v_along_vth - 3.0) <= 100 * vth.size * eps * 3.0       # dot products of length n
+    assert abs(p3.cos_v_vth - 1.0) <= 100 * vth.size * eps
+    other = np.zeros_like(vth)
+    other[ref.dof_index] = np.random.default_rng(3).normal(size=ref.dof_index.size)
+    other -= (other @ vth) / (vth @ vth) * vth                            # orthogonal to v_th
+    p0 = probe_state(moving(other), params, proto, t0)
+    assert abs(p0.v_along_vth) <= 100 * vth.size * eps * np.linalg.norm(other) / np.linalg.norm(vth)
+    rest = probe_state(moving(np.zeros_like(vth)), params, proto, t0)
+    assert np.isnan(rest.v_along_vth) and np.isnan(rest.cos_v_vth)
+    assert quasistatic_ratio(np.ones(3), np.zeros(3)) == pytest.approx((np.nan, np.nan), nan_ok=True)
+    assert quasistatic_ratio(np.array([2.0, 0.0]), np.array([1.0, 1.0])) == pytest.approx((1.0, 2 ** -0.5))
+
+
 def test_an_interrupted_analysis_writes_nothing_and_the_ensemble_redoes_it(failed_run, tmp_path):
     """SIGTERM during the trigger analysis (a batch job's wall time): the analysis stops at the next
     probe, the run's files are as they were, the seed counts as unfinished, and a rerun of the

@@ -59,7 +59,8 @@ KINDS = ("sliding", "opening", "closing", "sticking", "reversal", "compound", "n
 CIRCUIT_KEYS = ("3", "4", "5", "6", "7", "8", "9", ">9", "even", "odd")
 ENERGY_KEYS = ("imbalance", "load", "vkv", "geometric", "sum")
 SCALAR_KEYS = ("t_trigger", "R_trigger", "H_initial", "H_before", "H_at", "H_after", "beta_total_fit",
-               "beta_theory", "beta_best_fit", "nf_dot_nv")
+               "beta_theory", "beta_best_fit", "nf_dot_nv", "v_along_vth_before", "v_along_vth_at",
+               "v_along_vth_during", "cos_v_vth_during")
 
 
 class TableError(ValueError):

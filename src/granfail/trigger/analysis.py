@@ -127,6 +127,7 @@ SUMMARY_KEYS = ("t_trigger", "R_trigger", "trigger_mechanism", "trigger_reason",
                 "trigger_kind", "second_status_change", "second_mechanism", "beta_total_fit", "beta_best_fit",
                 "beta_theory", "energy_contributions", "H_initial", "H_before", "H_at", "H_after",
                 "null_modes_before", "null_modes_at", "null_modes_during", "circuits", "circuits_initial", "nf_dot_nv",
+                "v_along_vth_before", "v_along_vth_at", "v_along_vth_during", "cos_v_vth_during",
                 "trigger_analysis_time", "localisation")
 
 
@@ -208,6 +209,12 @@ class TriggerReport:
             "circuits": _circuit_counts(self.circuits),
             "circuits_initial": _circuit_counts(self.circuits_initial),
             "nf_dot_nv": num(self.before.nf_dot_nv if self.before else math.nan),
+            # the DEM velocity along v_th in units of v_th (probe.quasistatic_ratio) at t_trigger - 0.2,
+            # just after the trigger and at + 0.2 (Table IV's times)
+            "v_along_vth_before": num(before.v_along_vth if before else math.nan),
+            "v_along_vth_at": num(self.after.v_along_vth if self.after else math.nan),
+            "v_along_vth_during": num(after.v_along_vth if after else math.nan),
+            "cos_v_vth_during": num(after.cos_v_vth if after else math.nan),
             "trigger_analysis_time": self.wall_time,
             "localisation": None if self.localisation is None else {
                 k: num(v) for k, v in self.localisation.to_dict().items()},

@@ -9,7 +9,8 @@ makes that step mechanical. Every threshold is a field of
 Onset (:func:`find_onset`), on a finely sampled series ``(t, E_kin)``:
 
 1. *Failure and background.* The background is the median of E_kin over
-   ``background_window`` time units ending ``background_gap`` before the
+   the time of ``background_window`` time units (:func:`time_median`: a
+   densely sampled stretch counts by its duration) ending ``background_gap`` before the
    failure time ``t_failure``; ``t_failure`` is the first sample after that
    window with ``E_kin > failure_factor * background`` (the same definition
    as the loading protocol's failure criterion, 100 times the baseline).
@@ -72,7 +73,8 @@ import numpy as np
 
 from ..params import ParameterError, check_int, check_real
 
-__all__ = ["OnsetCriterion", "Onset", "TriggerEvents", "find_onset", "trigger_events", "failure_crossings"]
+__all__ = ["OnsetCriterion", "Onset", "TriggerEvents", "find_onset", "trigger_events", "failure_crossings",
+           "time_median"]
 
 
 @dataclass(frozen=True)
@@ -188,15 +190,39 @@ def _series(t, ekin):
     return t, e
 
 
+def time_median(t, e) -> float:
+    """The median of ``e`` over the time its samples cover: each sample stands
+    for the half-intervals to its neighbours, so a stretch sampled densely
+    counts by its duration, not by its number of samples. The trigger
+    analysis joins the run's coarse series to a replayed one 25 times denser
+    just before failure, where a packing creeping into failure is above its
+    background: a plain median over samples would be the creep's level
+    (N = 4096: 2e-4 against 1.7e-5 over time, so no rise reached 100 times
+    it). Uniformly sampled (intervals equal to 1e-6), it is numpy's median,
+    the mean of the two middle values of an even count included."""
+    t, e = np.asarray(t, float), np.asarray(e, float)
+    if e.size < 3:
+        return float(np.median(e))
+    d = np.diff(t)
+    if np.ptp(d) <= 1e-6 * float(np.mean(d)):
+        return float(np.median(e))
+    edges = np.concatenate([t[:1], 0.5 * (t[1:] + t[:-1]), t[-1:]])
+    w = np.diff(edges)
+    order = np.argsort(e, kind="stable")
+    cw = np.cumsum(w[order])
+    return float(e[order][int(np.searchsorted(cw, 0.5 * cw[-1]))])
+
+
 def _background(t, e, t_ref, c: OnsetCriterion):
-    """(median, index of the first sample after the window) for a window ending gap before t_ref."""
+    """(median over time (:func:`time_median`), index of the first sample after the window) for a
+    window ending gap before t_ref."""
     hi = t_ref - c.background_gap
     sel = np.nonzero((t >= hi - c.background_window) & (t <= hi))[0]
     if sel.size < c.min_background_points:
         raise ValueError(f"only {sel.size} sample(s) in the background window "
                          f"[{hi - c.background_window:g}, {hi:g}]; need {c.min_background_points} "
                          "(series too short before the failure, or window too small)")
-    return float(np.median(e[sel])), int(sel[-1]) + 1
+    return time_median(t[sel], e[sel]), int(sel[-1]) + 1
 
 
 def find_onset(t, ekin, criterion: OnsetCriterion = OnsetCriterion(), t_failure: float | None = None,

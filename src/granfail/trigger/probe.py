@@ -43,7 +43,7 @@ from ..protocols import LoadingProtocol
 from ..scene import State
 from ..stiffness import NoContactsError, Stiffness, assemble, assemble_coo, dof_map, hyperstaticity
 
-__all__ = ["Probe", "probe_state", "uses_solvers", "DENSE_LIMIT", "load_rate_at", "overlap_with", "full_velocity"]
+__all__ = ["Probe", "probe_state", "quasistatic_ratio", "uses_solvers", "DENSE_LIMIT", "load_rate_at", "overlap_with", "full_velocity"]
 
 #: DOFs up to which a probe uses LAPACK instead of PETSc/SLEPc. A dense probe
 #: costs several O(n^3) SVDs (k, its pseudoinverse, the equilibrium matrix);
@@ -85,6 +85,8 @@ class Probe:
     k_macro: float = math.nan
     delta: float = math.nan
     nf_dot_nv: float = math.nan
+    v_along_vth: float = math.nan     # (v . v_th) / (v_th . v_th): 1 when the grains move quasi-statically
+    cos_v_vth: float = math.nan       # v . v_th / (|v| |v_th|)
     imbalance: float = math.nan       # Eq. 28, first term
     load: float = math.nan            # v . f_ext_dot
     vkv: float = math.nan             # enters Eq. 28 as -vkv
@@ -103,8 +105,8 @@ class Probe:
 
     SCALARS = ("time", "step", "n_dofs", "n_rattlers", "n_contacts", "n_sliding", "sliding_fraction", "H",
                "H_numeric", "ekin", "ekin_dofs", "vkv_over_vv", "vktotv_over_vv", "vthkvth_over_vthvth",
-               "vthktotvth_over_vthvth", "k_micro", "k_macro", "delta", "nf_dot_nv", "imbalance", "load", "vkv",
-               "geometric", "null_total", "null_nontrivial", "sigma_min")
+               "vthktotvth_over_vthvth", "k_micro", "k_macro", "delta", "nf_dot_nv", "v_along_vth", "cos_v_vth",
+               "imbalance", "load", "vkv", "geometric", "null_total", "null_nontrivial", "sigma_min")
 
 
 def load_rate_at(params: SceneParams, protocol: LoadingProtocol, t_loading: float) -> float:
@@ -131,6 +133,24 @@ def _force_imbalance(state: State, dofs) -> tuple[float, np.ndarray]:
     m[3 * n:] = state.wall_mass
     fr, mr = dofs.restrict(f), dofs.restrict(m)
     return float(np.sum(fr * fr / mr)), mr
+
+
+def quasistatic_ratio(v: np.ndarray, v_th: np.ndarray) -> tuple[float, float]:
+    """How the DEM velocity ``v`` compares with the quasi-static one, v_th = k^+ f_ext_dot
+    (Eq. 19), on the same DOFs: ``(v . v_th / v_th . v_th, cos(v, v_th))``.
+
+    The first is the speed of the motion along v_th in units of v_th: 1 when the grains follow
+    the loading quasi-statically, above 1 when they move along the quasi-static direction faster
+    than the loading drives them (a yield that no single contact network's k predicts), near 0
+    when the motion is elsewhere. Both are NaN when v_th or v vanishes. Rescaling the loading
+    rate rescales v_th and, in a quasi-static state, v: the ratio is independent of rate and N.
+    """
+    tt = float(v_th @ v_th)
+    vv = float(v @ v)
+    if not (tt > 0 and vv > 0 and math.isfinite(tt) and math.isfinite(vv)):
+        return math.nan, math.nan
+    dot = float(v @ v_th)
+    return dot / tt, dot / math.sqrt(tt * vv)
 
 
 def _or_nan(x) -> float:
@@ -233,6 +253,7 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
     pr.k_macro = float(m.k_macro)
     pr.delta = float(m.delta)
     pr.nf_dot_nv = _or_nan(m.nf_dot_nv)
+    pr.v_along_vth, pr.cos_v_vth = quasistatic_ratio(v, vth)
     pr.sigma_min = float(res.values[0]) if res.values.size else math.nan
     if spectrum:
         c = modes.counts
