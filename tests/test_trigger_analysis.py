@@ -261,6 +261,15 @@ def test_scene_trigger(tmp_path):
     assert not (tmp_path / "trigger.json").exists()  # the API call writes nothing
 
 
+
+def _first_pre_failure(out):
+    """(state, t_start, params, loading protocol) of a run's first pre-failure snapshot."""
+    with RunFile(out) as rf:
+        proto = loading_protocol_from_dict(rf.meta["loading"])
+        name = [r[0] for r in rf.snapshot_info() if r[3] == "pre_failure"][0]
+        return rf.snapshot(name), rf.t_start, rf.params, proto
+
+
 def test_probe_sparse_path_agrees_with_lapack(failed_run):
     """The PETSc/SLEPc path of a probe (forced with dense_limit=0) against
     LAPACK on the same state: the same null-mode counts, the same quadratic
@@ -272,10 +281,7 @@ def test_probe_sparse_path_agrees_with_lapack(failed_run):
     from granfail.stiffness import assemble_coo, dof_map
     from granfail.contacts import contact_network
     out, o = failed_run
-    with RunFile(out) as rf:
-        proto = loading_protocol_from_dict(rf.meta["loading"])
-        name = [r[0] for r in rf.snapshot_info() if r[3] == "pre_failure"][0]
-        state, t0, params = rf.snapshot(name), rf.t_start, rf.params
+    state, t0, params, proto = _first_pre_failure(out)
     dense = probe_state(state, params, proto, t0, spectrum=True)
     sparse = probe_state(state, params, proto, t0, spectrum=True, dense_limit=0)
     assert (dense.null_total, dense.null_nontrivial) == (sparse.null_total, sparse.null_nontrivial)
@@ -297,10 +303,7 @@ def test_quasistatic_ratio_of_a_probe(failed_run):
     import dataclasses
     from granfail.trigger.probe import quasistatic_ratio
     out, o = failed_run
-    with RunFile(out) as rf:
-        proto = loading_protocol_from_dict(rf.meta["loading"])
-        name = [r[0] for r in rf.snapshot_info() if r[3] == "pre_failure"][0]
-        state, t0, params = rf.snapshot(name), rf.t_start, rf.params
+    state, t0, params, proto = _first_pre_failure(out)
     ref = probe_state(state, params, proto, t0, spectrum=True)
 
     def moving(full):
