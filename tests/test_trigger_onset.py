@@ -212,27 +212,27 @@ def test_result_types_and_validation():
             dataclasses.replace(C, **bad)
 
 
-def test_background_is_a_median_over_time_not_over_samples():
-    """The analysis joins the run's coarse series (every 0.05) to a replay 25 times denser just
-    before failure. A creep raised above the background there must not become the background
-    because it has the most samples: over time, it is a tenth of the window."""
-    from granfail.trigger import time_median
+def test_a_creep_that_raises_the_background_widens_the_gap():
+    """The analysis joins the run's coarse series (every 0.05) to a replay 25 times denser from 4
+    before failure. A creep above the quiet level there (10x, from 96 to 98) dominates the median
+    of the default window [78, 98]: no sample reaches 100 times it. With max_background_gap, the
+    gap is doubled as for a rise that does not come back, and the onset is found against the
+    quiet level; without it, "no-failure" as before."""
     coarse = np.arange(0.0, 96.0, 0.05)
     fine = np.arange(96.0, 102.0, 0.002)
     t = np.concatenate([coarse, fine])
     e = np.full(t.size, 1e-6)
-    e[(t >= 96.0) & (t < 98.0)] = 1e-5                       # the creep: 10x, densely sampled
+    e[(t >= 96.0) & (t < 98.0)] = 1e-5
     rise = t >= 99.0
     e[rise] = 1e-6 * np.exp(np.minimum(t[rise] - 99.0, 1.0) * math.log(500.0))   # up to 500x the quiet level
     window = (t >= 78.0) & (t <= 98.0)
-    assert np.median(e[window]) == 1e-5                      # by samples: the creep (1000 of 1400)
-    assert time_median(t[window], e[window]) == 1e-6        # by time: the quiet level (18 of 20 units)
+    assert np.median(e[window]) == 1e-5                      # 1000 of the 1400 samples are the creep's
     o = find_onset(t, e, t_failure=100.0)
-    assert o.ok and o.background == 1e-6 and 98.9 <= o.t_onset <= 99.0 + 0.002
-    # uniform sampling: numpy's median exactly, the mean of the middle two of an even count
-    u = np.arange(10.0)
-    vals = np.array([5.0, 1.0, 4.0, 2.0, 8.0, 7.0, 3.0, 6.0, 0.0, 9.0])
-    assert time_median(u, vals) == np.median(vals) == 4.5
-    # irregular: the value of 98 % of the time, where a median of samples gives 3
-    assert np.median([5.0, 5.0, 1.0, 1.0]) == 3.0
-    assert time_median([0.0, 10.0, 10.1, 10.2], [5.0, 5.0, 1.0, 1.0]) == 5.0
+    assert o.status == "no-failure" and o.background == 1e-5
+    o = find_onset(t, e, dataclasses.replace(C, max_background_gap=16.0), t_failure=100.0)
+    assert o.ok and o.background == 1e-6 and o.criterion.background_gap == 4.0
+    assert 98.9 <= o.t_onset <= 99.0 + 0.002
+    # a series without a failure stays "no-failure" at every gap
+    t2, e2 = failure_series(rise=0.2)
+    o = find_onset(t2, e2, dataclasses.replace(C, max_background_gap=16.0))
+    assert o.status == "no-failure" and o.criterion.background_gap == 16.0

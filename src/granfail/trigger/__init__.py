@@ -6,8 +6,7 @@
   contact status change(s) that trigger it (Sec. IV intro, Sec. V D-E).
 """
 from .energy import GrowthFit, best_fit, fit_exponential, total_fit
-from .onset import Onset, OnsetCriterion, TriggerEvents, find_onset, failure_crossings, time_median, trigger_events
+from .onset import Onset, OnsetCriterion, TriggerEvents, find_onset, failure_crossings, trigger_events
 
 __all__ = ["GrowthFit", "best_fit", "fit_exponential", "total_fit",
-           "Onset", "OnsetCriterion", "TriggerEvents", "find_onset", "failure_crossings", "trigger_events",
-           "time_median"]
+           "Onset", "OnsetCriterion", "TriggerEvents", "find_onset", "failure_crossings", "trigger_events"]

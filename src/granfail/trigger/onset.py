@@ -9,8 +9,7 @@ makes that step mechanical. Every threshold is a field of
 Onset (:func:`find_onset`), on a finely sampled series ``(t, E_kin)``:
 
 1. *Failure and background.* The background is the median of E_kin over
-   the time of ``background_window`` time units (:func:`time_median`: a
-   densely sampled stretch counts by its duration) ending ``background_gap`` before the
+   ``background_window`` time units ending ``background_gap`` before the
    failure time ``t_failure``; ``t_failure`` is the first sample after that
    window with ``E_kin > failure_factor * background`` (the same definition
    as the loading protocol's failure criterion, 100 times the baseline).
@@ -30,7 +29,11 @@ Onset (:func:`find_onset`), on a finely sampled series ``(t, E_kin)``:
    that gap: a large packing creeps into failure over several time units,
    its E_kin rising slowly and unevenly before the exponential phase
    (N = 512: from about 1e-8 to 1e-6 over 4 time units), so the rise to
-   failure starts before the default gap. The gap used is the
+   failure starts before the default gap. The gap is widened the same way
+   when step 1 finds no crossing ("no-failure") because the creep has
+   raised the background itself (N = 4096: a background of 2e-4 from the
+   last 2 time units of the window, where E_kin was already rising, against
+   1.7e-5 before them; no sample reached 100 times it). The gap used is the
    ``background_gap`` of the Onset's criterion.
 3. *Start of the rise.* From ``t_cross`` the walk continues back over the
    samples that still rise at a logarithmic rate of at least ``rise_rate``
@@ -73,8 +76,7 @@ import numpy as np
 
 from ..params import ParameterError, check_int, check_real
 
-__all__ = ["OnsetCriterion", "Onset", "TriggerEvents", "find_onset", "trigger_events", "failure_crossings",
-           "time_median"]
+__all__ = ["OnsetCriterion", "Onset", "TriggerEvents", "find_onset", "trigger_events", "failure_crossings"]
 
 
 @dataclass(frozen=True)
@@ -190,39 +192,22 @@ def _series(t, ekin):
     return t, e
 
 
-def time_median(t, e) -> float:
-    """The median of ``e`` over the time its samples cover: each sample stands
-    for the half-intervals to its neighbours, so a stretch sampled densely
-    counts by its duration, not by its number of samples. The trigger
-    analysis joins the run's coarse series to a replayed one 25 times denser
-    just before failure, where a packing creeping into failure is above its
-    background: a plain median over samples would be the creep's level
-    (N = 4096: 2e-4 against 1.7e-5 over time, so no rise reached 100 times
-    it). Uniformly sampled (intervals equal to 1e-6), it is numpy's median,
-    the mean of the two middle values of an even count included."""
-    t, e = np.asarray(t, float), np.asarray(e, float)
-    if e.size < 3:
-        return float(np.median(e))
-    d = np.diff(t)
-    if np.ptp(d) <= 1e-6 * float(np.mean(d)):
-        return float(np.median(e))
-    edges = np.concatenate([t[:1], 0.5 * (t[1:] + t[:-1]), t[-1:]])
-    w = np.diff(edges)
-    order = np.argsort(e, kind="stable")
-    cw = np.cumsum(w[order])
-    return float(e[order][int(np.searchsorted(cw, 0.5 * cw[-1]))])
-
-
 def _background(t, e, t_ref, c: OnsetCriterion):
-    """(median over time (:func:`time_median`), index of the first sample after the window) for a
-    window ending gap before t_ref."""
+    """(median, index of the first sample after the window) for a window ending gap before t_ref.
+
+    The median is over samples: where the trigger analysis joins a replay 25 times denser (from
+    4 before failure) to the run's series, the last stretch of the window weighs most, so the
+    background is the level E_kin has just before the gap. That is what a rise to failure starts
+    from after a small bump that has not quite decayed (N = 16); a creep that is itself the
+    start of failure raises it too, which the widening of the gap (module docstring, step 2)
+    takes care of."""
     hi = t_ref - c.background_gap
     sel = np.nonzero((t >= hi - c.background_window) & (t <= hi))[0]
     if sel.size < c.min_background_points:
         raise ValueError(f"only {sel.size} sample(s) in the background window "
                          f"[{hi - c.background_window:g}, {hi:g}]; need {c.min_background_points} "
                          "(series too short before the failure, or window too small)")
-    return time_median(t[sel], e[sel]), int(sel[-1]) + 1
+    return float(np.median(e[sel])), int(sel[-1]) + 1
 
 
 def find_onset(t, ekin, criterion: OnsetCriterion = OnsetCriterion(), t_failure: float | None = None,
@@ -245,7 +230,7 @@ def find_onset(t, ekin, criterion: OnsetCriterion = OnsetCriterion(), t_failure:
     while True:  # step 2's widening of the gap
         o = _onset(t, e, c, t_failure)
         wider = 2 * c.background_gap
-        if o.status != "no-return" or wider > criterion.max_background_gap:
+        if o.status not in ("no-return", "no-failure") or wider > criterion.max_background_gap:
             return o
         c = replace(c, background_gap=wider)
 
