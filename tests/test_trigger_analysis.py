@@ -1,4 +1,5 @@
 """The trigger analysis: replay, classification rules, budget, report and command."""
+import dataclasses
 import json
 import math
 import os
@@ -186,6 +187,17 @@ def test_ambushed_rule():
     # stable and nothing later makes it unstable
     c = classify(P(), stable, [P()], [], [], exponential_rate=10.0)
     assert c.mechanism == "unclassified" and "stable after the trigger" in c.reason
+    # no total fit (a slow rise): the rise after the second change is the exponential phase
+    slow = dataclasses.replace(second, late_rate=4.0)
+    c = classify(P(), stable, [P()], [], [slow], exponential_rate=math.nan)
+    assert c.mechanism == "ambushed" and c.exponential_rate == 4.0 and "the rise after it" in c.reason
+    c = classify(P(), stable, [P()], [], [dataclasses.replace(slow, early_rate=5.0)], exponential_rate=math.nan)
+    assert c.mechanism == "unclassified" and "not slower" in c.reason and "the rise after it" in c.reason
+    c = classify(P(), stable, [P()], [], [second], exponential_rate=math.nan)     # neither rate
+    assert c.mechanism == "unclassified" and "could not be measured" in c.reason
+    # where the total fit exists it decides, whatever the rise after the change
+    c = classify(P(), stable, [P()], [], [dataclasses.replace(second, late_rate=0.5)], exponential_rate=10.0)
+    assert c.mechanism == "ambushed" and c.exponential_rate == 10.0
 
 
 def test_instability_of_the_motion_itself():
@@ -300,7 +312,6 @@ def test_quasistatic_ratio_of_a_probe(failed_run):
     """probe.v_along_vth measures the DEM velocity along v_th in units of v_th: a state given
     exactly 3 v_th (k does not depend on the velocities, so v_th is unchanged) gives 3 and cosine
     1; a velocity orthogonal to v_th gives 0; a state at rest gives NaN."""
-    import dataclasses
     from granfail.trigger.probe import quasistatic_ratio
     out, o = failed_run
     state, t0, params, proto = _first_pre_failure(out)

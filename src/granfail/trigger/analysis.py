@@ -470,7 +470,8 @@ class _Analysis:
             after = self.probe(self.replay.state_at(step), spectrum=True)
             during, overlaps = self.follow(after, step, points=5)
             return LaterChange(event=int(k), before=before, after=after, during=during, overlaps=overlaps,
-                               early_rate=_log_rate(self.t, self.e, t_trigger, float(te[k])))
+                               early_rate=_log_rate(self.t, self.e, t_trigger, float(te[k])),
+                               late_rate=_log_rate(self.t, self.e, float(te[k]), t_failure))
 
         def probe_after(k):
             return self.probe(self.replay.state_at(int(ev.step[k])), spectrum=True)

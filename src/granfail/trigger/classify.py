@@ -38,7 +38,11 @@ Rules, in this order (every threshold is a field of :class:`ClassifyCriterion`):
    from the trigger to the second change is below ``slow_rise_factor``
    times the rate of the exponential phase that follows: with the default
    1, simply slower), and a later change during the rise satisfies rule 1
-   or 2; that change is reported as the second event.
+   or 2; that change is reported as the second event. The rate of the
+   exponential phase is beta of the total fit (Sec. V G 1); where there is
+   none (E_kin does not rise tenfold within 1 after the trigger: slow
+   failures of large packings), the log-rate from the second change to the
+   end of the rise searched (``LaterChange.late_rate``).
 4. otherwise **unclassified**, with the reason.
 
 Where a rule cannot be evaluated (a probe without contacts, no spectrum) it
@@ -87,7 +91,8 @@ class LaterChange:
     in the ``follow_time`` after it with the new nontrivial null modes.
     ``during`` are the probes of that motion (for the instability rule);
     ``early_rate`` the log-rate of E_kin (per time unit) from the trigger to
-    this change."""
+    this change, ``late_rate`` from this change to the end of the rise
+    searched (the failure crossing or the end of the total fit)."""
 
     event: int
     before: Probe
@@ -95,6 +100,7 @@ class LaterChange:
     during: list = field(default_factory=list)
     overlaps: list = field(default_factory=list)
     early_rate: float = math.nan
+    late_rate: float = math.nan
 
 
 @dataclass
@@ -209,18 +215,23 @@ def classify(before: Probe, after: Probe, during: list, overlaps: list, later: l
             continue
         early_rate = lc.early_rate
         out.early_rate = early_rate
-        if not (finite(early_rate) and finite(exponential_rate) and exponential_rate > 0):
+        rate, of = exponential_rate, ""
+        if not (finite(rate) and rate > 0):
+            # no total fit (a slow rise): the exponential phase is the rise after the second change
+            rate, of = lc.late_rate, ", the rise after it"
+        if not (finite(early_rate) and finite(rate) and rate > 0):
             out.reason = (f"stable after the trigger; a later change brings {m2}, but the early rise rate "
                           "could not be measured")
             return out
-        if early_rate >= c.slow_rise_factor * exponential_rate:
+        out.exponential_rate = rate
+        if early_rate >= c.slow_rise_factor * rate:
             out.reason = (f"stable after the trigger; a later change brings {m2}, but the rise is not slower "
-                          f"than exponential at first (rate {early_rate:.3g} vs {exponential_rate:.3g})")
+                          f"than exponential at first (rate {early_rate:.3g} vs {rate:.3g}{of})")
             return out
         return Classification("ambushed", f"stable after the trigger, slow first rise (rate {early_rate:.3g} vs "
-                              f"{exponential_rate:.3g}); the later change brings {m2}: {why2}",
+                              f"{rate:.3g}{of}); the later change brings {m2}: {why2}",
                               second_event=lc.event, second_mechanism=m2, max_overlap=best, new_null_modes=new,
-                              early_rate=early_rate, exponential_rate=exponential_rate)
+                              early_rate=early_rate, exponential_rate=rate)
     out.reason = (f"stable after the trigger (v_th k v_th = {after.vthkvth_over_vthvth:.3g}, v_th k_tot v_th = "
                   f"{after.vthktotvth_over_vthvth:.3g}) and none of the {examined} later change(s) examined brings "
                   "a null mode or an instability")
