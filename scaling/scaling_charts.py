@@ -317,7 +317,13 @@ def chart_localisation(data, path):
     c.axhline(1.0, color="k", ls=":", lw=1)
     c.set_xscale("log", base=2)
     c.set_xlabel("N")
-    c.set_yscale("symlog", linthresh=1.0)   # a motion against v_th is negative
+    means = [x[k]["mean"] for x in q for k in ("v_along_vth_before", "v_along_vth_at", "v_along_vth_during")
+             if x[k]["mean"] is not None]
+    # a motion against v_th is negative: a log scale only when every mean is positive
+    c.set_yscale("log" if means and min(means) > 0 else "symlog")
+    for x in q:   # how many summaries have the ratio (it was added after most were analysed)
+        c.annotate(f"n={x['v_along_vth_during']['n']}", (x["n"], x["v_along_vth_during"]["mean"]),
+                   textcoords="offset points", xytext=(4, 6), fontsize=7)
     c.set_ylabel("(v . v_th) / (v_th . v_th)")
     c.set_title("DEM motion along v_th, units of v_th (dotted: quasi-static)", fontsize=9)
     if q:
