@@ -43,7 +43,8 @@ from ..protocols import LoadingProtocol
 from ..scene import State
 from ..stiffness import NoContactsError, Stiffness, assemble, assemble_coo, dof_map, hyperstaticity
 
-__all__ = ["Probe", "probe_state", "quasistatic_ratio", "uses_solvers", "DENSE_LIMIT", "load_rate_at", "overlap_with", "full_velocity"]
+__all__ = ["Probe", "probe_state", "quasistatic_ratio", "uses_solvers", "DENSE_LIMIT", "load_rate_at", "overlap_with",
+           "full_velocity"]
 
 #: DOFs up to which a probe uses LAPACK instead of PETSc/SLEPc. A dense probe
 #: costs several O(n^3) SVDs (k, its pseudoinverse, the equilibrium matrix);
@@ -142,8 +143,9 @@ def quasistatic_ratio(v: np.ndarray, v_th: np.ndarray) -> tuple[float, float]:
     The first is the speed of the motion along v_th in units of v_th: 1 when the grains follow
     the loading quasi-statically, above 1 when they move along the quasi-static direction faster
     than the loading drives them (a yield that no single contact network's k predicts), near 0
-    when the motion is elsewhere. Both are NaN when v_th or v vanishes. Rescaling the loading
-    rate rescales v_th and, in a quasi-static state, v: the ratio is independent of rate and N.
+    when the motion is elsewhere. Both are NaN when v_th or v vanishes. Both are dimensionless:
+    a faster loading scales v_th and, in a quasi-static state, v alike, so packings of any size
+    and rate compare on one scale.
     """
     tt = float(v_th @ v_th)
     vv = float(v @ v)
