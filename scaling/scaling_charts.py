@@ -35,6 +35,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
 ENSEMBLES = os.path.join(RESULTS, "ensembles")
 
+#: the DEM velocity along v_th in units of v_th at Table IV's three times (granfail.trigger.probe.quasistatic_ratio)
+RATIO_KEYS = ("v_along_vth_before", "v_along_vth_at", "v_along_vth_during")
+
 #: N of the cluster sizing table
 SIZING_N = (16384, 65536, 262144, 1048576)
 
@@ -82,7 +85,7 @@ def gather(folders) -> dict:
                "null_modes": {r.name: {"mean": r.mean, "sd": r.sd, "used": r.used, "paper": r.paper_mean}
                               for r in g.null_modes}}
         for key in ("R_trigger", "t_trigger", "beta_total_fit", "beta_best_fit", "beta_theory", "H_initial",
-                    "v_along_vth_before", "v_along_vth_at", "v_along_vth_during", "cos_v_vth_during"):
+                    *RATIO_KEYS, "cos_v_vth_during"):
             row[key] = _stat(s.get(key) for s in ss)
         # N PR: the number of grains taking part (see granfail.trigger.localisation)
         row["grains_in_motion"] = _stat((_loc(s, "pr_motion") or math.nan) * s["n"] for s in ss)
@@ -311,14 +314,12 @@ def chart_localisation(data, path):
     b.set_title("dotted: 1/3, the mean for a point uniform in a square box")
     # the DEM velocity along the quasi-static one (granfail.trigger.probe.quasistatic_ratio)
     q = [x for x in data["groups"] if x.get("v_along_vth_during", {}).get("n")]
-    for key, label, sh in (("v_along_vth_before", "t_trigger - 0.2", 0.95), ("v_along_vth_at", "just after", 1.0),
-                           ("v_along_vth_during", "t_trigger + 0.2", 1.05)):
+    for key, label, sh in zip(RATIO_KEYS, ("t_trigger - 0.2", "just after", "t_trigger + 0.2"), (0.95, 1.0, 1.05)):
         _mean_panel(c, [x for x in q if x[key]["n"]], key, label, shift=sh)
     c.axhline(1.0, color="k", ls=":", lw=1)
     c.set_xscale("log", base=2)
     c.set_xlabel("N")
-    means = [x[k]["mean"] for x in q for k in ("v_along_vth_before", "v_along_vth_at", "v_along_vth_during")
-             if x[k]["mean"] is not None]
+    means = [x[k]["mean"] for x in q for k in RATIO_KEYS if x[k]["mean"] is not None]
     # a motion against v_th is negative: a log scale only when every mean is positive
     c.set_yscale("log" if means and min(means) > 0 else "symlog")
     for x in q:   # how many summaries have the ratio (it was added after most were analysed)
