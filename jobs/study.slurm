@@ -12,7 +12,9 @@
 #
 # The header below is a default, overridden by sbatch's own options. ntasks must be a multiple of the
 # study's ranks_per_run (each group of ranks_per_run ranks runs one packing at a time, the DEM on one of
-# them); ntasks / ranks_per_run packings run at once.
+# them); ntasks / ranks_per_run packings run at once. The study's group_work says what a group shares out
+# in the analysis: "probes" (whole probes, each on one rank: faster, a whole probe's memory per rank) or
+# "solves" (each probe's factors spread over the group's memory).
 #SBATCH --job-name=granfail-study
 #SBATCH --nodes=1
 #SBATCH --ntasks=32

@@ -6,9 +6,12 @@ Reads what the benchmarks wrote, recomputes nothing:
 
 * ``ranks_per_run.json`` (``scaling/bench_ranks_per_run.py``): the key
   ``ensemble`` (``granfail ensemble`` on one process and under ``mpirun -n
-  2``, the repeats alternating) and ``probe_1ranks`` / ``probe_2ranks`` (one
+  2``, the repeats alternating), ``probe_1ranks`` / ``probe_2ranks`` (one
   trigger probe of an N = 16384 packing near failure, alone and on a group of
-  two ranks);
+  two ranks sharing its solves), ``probe_<P>ranks_batch<B>`` (a batch of B
+  probes, shared out whole with ``--work probes``) and ``analysis_<work>`` (the whole trigger
+  analysis of one finished run, alone and on a group of two sharing out
+  whole probes or each probe's solves);
 * ``svd_n65536_lu_1rank.json`` and ``svd_n65536_lu_2ranks.json``
   (``scaling/bench_svd.py --n-list 65536 --kinds prepared,near_failure
   --methods auto``, then the same under ``mpirun -n 2 ... --compare``): the
@@ -59,15 +62,39 @@ def gather(results: str = RESULTS) -> dict:
                               "whole_seeds": not ens.get("t_max"), "seeds_per_hour": per,
                               "median": {r: statistics.median(v) for r, v in per.items()},
                               "load_before": ens.get("load_before")}
+        c1, c2 = ens["1ranks"].get("cpu_s"), ens["2ranks"].get("cpu_s")
+        if c1 and c2 and len(c1) == len(c2):
+            # per pair: the speed-up measured, and the most two ranks could give at the CPU time they took
+            # (the same seeds' CPU time on one rank over half of it on two: no rank idle, no tail)
+            w1, w2 = ens["1ranks"]["walls_s"], ens["2ranks"]["walls_s"]
+            data["throughput"]["pairs"] = [{"speedup": a / b, "cpu_bound": 2 * x / y, "busy": y / (2 * b)}
+                                           for a, b, x, y in zip(w1, w2, c1, c2)]
     else:
         data["missing"].append("ranks_per_run.json: ensemble")
     p1, p2 = rpr.get("probe_1ranks"), rpr.get("probe_2ranks")
+    for key in sorted(k for k in rpr if k.startswith("analysis_")):
+        a = rpr[key]
+        if "1ranks" in a and "2ranks" in a:
+            same = "identical summaries" if a.get("summaries_identical") else (
+                "summaries the same in kind" if a.get("summaries_same_in_kind") else "summaries differ")
+            data["analyses"].append({
+                "what": f"whole trigger analysis, N = {a.get('n')}, group work {a['work']} ({same})",
+                "s": {1: a["1ranks"]["median_s"], 2: a["2ranks"]["median_s"]}, "when": a.get("when"),
+                "load_before": a.get("load_before"), "repeats": len(a["1ranks"]["walls_s"])})
     if p1 and p2:
-        data["analyses"].append({"what": f"one trigger probe, N = {p1['n']} ({p1['kind']})",
+        data["analyses"].append({"what": f"one trigger probe, N = {p1['n']} ({p1['kind']}), its solves shared",
                                  "s": {1: p1["median_s"], 2: p2["median_s"]}, "when": p1.get("when"),
                                  "load_before": p1.get("load_before")})
     else:
         data["missing"].append("ranks_per_run.json: probe_1ranks / probe_2ranks")
+    for key in sorted(k for k in rpr if k.startswith("probe_2ranks_batch")):
+        b2, b1 = rpr[key], rpr.get(key.replace("probe_2ranks", "probe_1ranks"))
+        if b1:
+            data["analyses"].append({
+                "what": f"a batch of {b2['batch']} trigger probes, N = {b2['n']} ({b2['kind']}), "
+                        f"group work {b2.get('work')}",
+                "s": {1: b1["median_s"], 2: b2["median_s"]}, "when": b2.get("when"),
+                "load_before": b2.get("load_before")})
     one = _svd_runs(_read(os.path.join(results, "svd_n65536_lu_1rank.json")))
     two = _svd_runs(_read(os.path.join(results, "svd_n65536_lu_2ranks.json")))
     for kind in [k for k in ("prepared", "near_failure", "many_null") if k in one and k in two]:
@@ -93,6 +120,12 @@ def markdown(data: dict) -> str:
         lines.append(f"| ensemble throughput, N = {t['n']}, {t['seeds']} "
                      f"{'whole seeds' if t['whole_seeds'] else 'short seeds'} (seeds/h, median) | {m1:.0f} | "
                      f"{m2:.0f} | {m2 / m1:.2f}x | {_load(t)} |")
+    pairs = (t or {}).get("pairs")
+    if pairs:
+        lines.append("| ensemble throughput, per pair: speed-up measured / the most the CPU time allowed "
+                     "(2 x one rank's CPU time / two ranks' CPU time) / CPU use of the two ranks | | | "
+                     + "; ".join(f"{p['speedup']:.2f}x / {p['cpu_bound']:.2f}x / {100 * p['busy']:.0f} %"
+                                 for p in pairs) + " | |")
     for a in data["analyses"]:
         s1, s2 = a["s"][1], a["s"][2]
         lu = a.get("lu_s")

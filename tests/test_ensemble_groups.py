@@ -1,17 +1,20 @@
 """granfail ensemble --ranks-per-run: groups of ranks on one seed.
 
 Under mpirun -n 2 (make test-mpi): an ensemble with ranks_per_run = 2 (one
-group: the DEM and the files on rank 0, the probes' PETSc/SLEPc solves on
-both ranks) gives the report and the per-seed summaries of the same
-ensemble on one rank, and its trigger analyses agree with the one-rank ones
-within the solvers' documented bounds. In the serial session: the checks
-of R before any work.
+group: the DEM and the files on rank 0) gives the report and the per-seed
+summaries of the same ensemble on one rank, with either work the group
+shares out (:mod:`granfail.trigger.group`): whole probes (the default),
+made by each rank alone, give every file of the analysis to the bit; each
+probe's solves, distributed over both ranks, give the summaries to the bit
+but for what comes from the solves, and those agree with the one-rank
+analysis within the solvers' documented bounds. In the serial session: the
+checks of R before any work.
 
 The seeds are N = 16 packings of the paper study (jobs/paper_study.sh) that
 fail early with the default protocol (loading times about 226 and 285).
 ``dense_limit = 0`` sends every probe of these 48-DOF matrices to
 PETSc/SLEPc, so that the spectra do run on the group; fewer budget, series
-and follow probes keep the analyses short (both ensembles use the same
+and follow probes keep the analyses short (every ensemble uses the same
 options, so they must agree whatever the options are).
 
 A failed assert on one rank must not leave the other waiting in a
@@ -48,19 +51,24 @@ def _read(path):
         return json.load(fh)
 
 
-def _summary(out, seed):
-    """summary.json without the wall times and without the one key that comes
-    from the solves, the triggering mode's participation ratio (v_th or the
-    null modes); that one is checked within its bound below."""
+def _summary(out, seed, exact=False):
+    """summary.json without the wall times and, unless ``exact``, without
+    the one key that comes from the solves, the triggering mode's
+    participation ratio (v_th or the null modes); that one is checked within
+    its bound below."""
     s = _read(os.path.join(E.seed_folder(out, seed), "summary.json"))
-    if isinstance(s.get("localisation"), dict):
+    if isinstance(s.get("localisation"), dict) and not exact:
         s["localisation"] = {k: v for k, v in s["localisation"].items() if k != "pr_mode"}
     return {k: v for k, v in s.items() if k not in VOLATILE}
 
 
+#: trigger.json keys that say how the analysis ran, not what it found
+HOW = VOLATILE | {"solver_ranks", "group_probes", "group_ranks", "helper_probes"}
+
+
 def _report(rep):
     d = rep.to_dict()
-    for k in ("out", "ranks", "ranks_per_run", "started", "finished"):
+    for k in ("out", "ranks", "ranks_per_run", "group_work", "started", "finished"):
         d.pop(k)
     for r in d["ran"]:
         r.pop("wall_time")
@@ -82,7 +90,8 @@ def _verdict(comm, check):
 
 @pytest.fixture(scope="module")
 def ensembles(tmp_path_factory):
-    """The ensemble on rank 0 alone (comm None: its solves on COMM_SELF), then on a group of both ranks."""
+    """The ensemble on rank 0 alone (comm None: its solves on COMM_SELF), then on a group of both ranks
+    sharing out whole probes ("group"), then on one sharing out each probe's solves ("solves")."""
     from mpi4py import MPI
     from granfail import _petsc
     from granfail.groups import polite_barrier
@@ -101,21 +110,48 @@ def ensembles(tmp_path_factory):
     assert error is None, error
     grp = E.run_ensemble(cfg, SEEDS, os.path.join(base, "group"), comm=comm, ranks_per_run=2,
                          trigger_options=OPTIONS)
-    return base, one, grp, comm
+    solves = E.run_ensemble(cfg, SEEDS, os.path.join(base, "solves"), comm=comm, ranks_per_run=2,
+                            trigger_options=OPTIONS, group_work="solves")
+    return base, one, grp, solves, comm
 
 
 @pytest.mark.mpi
-def test_a_group_of_two_gives_the_report_and_summaries_of_one_rank(ensembles):
-    base, one, grp, comm = ensembles
+def test_a_group_sharing_out_whole_probes_gives_every_result_of_one_rank_to_the_bit(ensembles):
+    """Each probe of the group's analysis was made by one rank alone, as the
+    serial run makes it: the summaries and the whole trigger.json (every
+    probe, series, fit and the localisation) are the one-rank ones, bit for
+    bit; and the helper did make probes."""
+    base, one, grp, _, comm = ensembles
+
+    def check():
+        assert comm.Get_size() == 2, "run under mpirun -n 2"
+        assert grp.ranks_per_run == 2 and grp.group_work == "probes" and one.done == SEEDS
+        assert _report(grp) == _report(one)
+        for seed in SEEDS:
+            fa, fb = (E.seed_folder(os.path.join(base, w), seed) for w in ("one", "group"))
+            assert _summary(os.path.join(base, "group"), seed, exact=True) == \
+                _summary(os.path.join(base, "one"), seed, exact=True), seed
+            ta, tb = _read(os.path.join(fa, "trigger.json")), _read(os.path.join(fb, "trigger.json"))
+            assert tb["group_ranks"] == 2 and tb["solver_ranks"] == 1 and tb["group_probes"] == 0
+            # Table IV's four states and the motion after the trigger form one batch: two of them are the helper's
+            assert tb["helper_probes"] >= 2 and ta["helper_probes"] == 0 and ta["group_ranks"] == 1, tb
+            assert {k: v for k, v in tb.items() if k not in HOW} == {k: v for k, v in ta.items() if k not in HOW}
+    _verdict(comm, check)
+
+
+@pytest.mark.mpi
+def test_a_group_sharing_out_the_solves_gives_the_report_and_summaries_of_one_rank(ensembles):
+    base, one, _, grp, comm = ensembles
 
     def check():
         assert comm.Get_size() == 2, "run under mpirun -n 2"
         assert grp.ranks == 2 and grp.ranks_per_run == 2 and one.ranks_per_run == 1
+        assert grp.group_work == "solves"
         assert one.done == SEEDS and one.exit_status == 0
         assert _report(grp) == _report(one)
         assert [r.rank for r in grp.ran] == [0, 0]  # the group's leader runs the seeds
         for seed in SEEDS:
-            a, b = _summary(os.path.join(base, "one"), seed), _summary(os.path.join(base, "group"), seed)
+            a, b = _summary(os.path.join(base, "one"), seed), _summary(os.path.join(base, "solves"), seed)
             assert a["failure_detected"] is True and a["trigger_mechanism"] in ("null_mode", "instability"), a
             # the quasi-static ratios are the only summary keys computed from a distributed solve (v_th):
             # their last digits depend on the ranks (the solve is checked to a residual, not to a digit),
@@ -125,13 +161,15 @@ def test_a_group_of_two_gives_the_report_and_summaries_of_one_rank(ensembles):
                 x, y = a.pop(k), b.pop(k)
                 assert (x is None) == (y is None) and (x is None or (x > 0) == (y > 0)), (seed, k, x, y)
             assert b == a, seed
-            ta = _read(os.path.join(E.seed_folder(os.path.join(base, "group"), seed), "trigger.json"))
+            ta = _read(os.path.join(E.seed_folder(os.path.join(base, "solves"), seed), "trigger.json"))
             tb = _read(os.path.join(E.seed_folder(os.path.join(base, "one"), seed), "trigger.json"))
             # the spectra ran on the group (every probe with a matrix: dense_limit = 0), not on rank 0 alone
             assert ta["solver_ranks"] == 2 and ta["group_probes"] >= 4, (ta["solver_ranks"], ta["group_probes"])
+            assert ta["helper_probes"] == 0
             assert tb["solver_ranks"] == 1 and tb["group_probes"] == 0
         # only rank 0 wrote: one folder per seed, as a serial ensemble has it
-        assert sorted(os.listdir(os.path.join(base, "group"))) == sorted(os.listdir(os.path.join(base, "one")))
+        for w in ("group", "solves"):
+            assert sorted(os.listdir(os.path.join(base, w))) == sorted(os.listdir(os.path.join(base, "one")))
     _verdict(comm, check)
 
 
@@ -177,13 +215,13 @@ def test_the_group_analysis_agrees_with_one_rank_within_the_solver_bounds(ensemb
     (``|k v - P f| <= 1e-8 |f|``: v_th relative error up to
     ``1e-8 sigma_max / sigma_min+``, doubled for a quadratic form), on each
     side: the two differ by at most twice that."""
-    base, one, grp, comm = ensembles
+    base, one, _, grp, comm = ensembles
     from granfail.spectrum import NULL_RTOL, RESIDUAL_RTOL
     eps = np.finfo(float).eps
 
     def check():
         for seed in SEEDS:
-            fa, fb = (E.seed_folder(os.path.join(base, w), seed) for w in ("one", "group"))
+            fa, fb = (E.seed_folder(os.path.join(base, w), seed) for w in ("one", "solves"))
             a, b = _read(os.path.join(fa, "trigger.json")), _read(os.path.join(fb, "trigger.json"))
             assert a["status"] == b["status"] == "ok" and a["trigger_mechanism"] == b["trigger_mechanism"]
             for name in ("before", "after", "table_before", "table_during"):
@@ -249,16 +287,18 @@ def _check_pr_mode(run, a, b):
 
 
 @pytest.mark.mpi
-def test_a_probe_that_raises_on_one_rank_is_recorded_by_rank_0_and_hangs_no_one(ensembles, monkeypatch):
-    """The helper's probe raises (forced): both ranks return from the
-    collective trigger_run, rank 0 records the error in trigger.json and the
-    summary (the run stays usable), and rank 1 writes nothing. Then a call
-    that rank 0 refuses before any probe (the run is not there): rank 0
-    raises, rank 1 returns."""
+@pytest.mark.parametrize("work", ["probes", "solves"])
+def test_a_probe_that_raises_on_one_rank_is_recorded_by_rank_0_and_hangs_no_one(ensembles, monkeypatch, work):
+    """The helper's probe raises (forced), in a batch of whole probes or in
+    a probe whose solves it joins: both ranks return from the collective
+    trigger_run, rank 0 records the error in trigger.json and the summary
+    (the run stays usable), and rank 1 writes nothing. Then a call that
+    rank 0 refuses before any probe (the run is not there): rank 0 raises,
+    rank 1 returns."""
     import granfail.trigger.group as G
     from granfail.api import trigger_run
-    base, _, _, comm = ensembles
-    folder = os.path.join(base, "raises")
+    base, _, _, _, comm = ensembles
+    folder = os.path.join(base, f"raises-{work}")
     if comm.Get_rank() == 0:
         os.makedirs(folder)
         shutil.copy(os.path.join(E.seed_folder(os.path.join(base, "one"), SEEDS[0]), "run.h5"), folder)
@@ -267,10 +307,10 @@ def test_a_probe_that_raises_on_one_rank_is_recorded_by_rank_0_and_hangs_no_one(
             raise FloatingPointError("forced on the helper")
         monkeypatch.setattr(G, "probe_state", broken)
     comm.Barrier()
-    rep = trigger_run(folder, OPTIONS, comm=comm)
+    rep = trigger_run(folder, OPTIONS, comm=comm, group_work=work)
     missing = None
     try:
-        trigger_run(os.path.join(base, "nothing"), OPTIONS, comm=comm)
+        trigger_run(os.path.join(base, "nothing"), OPTIONS, comm=comm, group_work=work)
     except Exception as e:  # noqa: BLE001 - rank 0's refusal
         missing = type(e).__name__
     helper = comm.gather((rep is None, missing), root=0)  # what rank 1 got, for rank 0's check
@@ -365,3 +405,24 @@ def test_run_ensemble_checks_ranks_per_run(tmp_path):
     with pytest.raises(E.EnsembleError, match="positive number"):
         E.run_ensemble(cfg, [0], str(tmp_path / "e"), ranks_per_run=True)
     assert not (tmp_path / "e").exists()
+
+
+def test_the_group_work_is_checked_before_any_work(tmp_path, capsys):
+    from granfail.trigger.group import ProbeGroup, check_group_work, collective
+    from mpi4py import MPI
+    assert check_group_work("probes") == "probes" and check_group_work("solves") == "solves"
+    with pytest.raises(ValueError, match="group work 'both': expected one of probes, solves"):
+        ProbeGroup(MPI.COMM_SELF, "both")
+    with pytest.raises(ValueError, match="group work 'all'"):
+        collective(None, lambda handle: 1, group_work="all")
+    with pytest.raises(ValueError, match="group work 'x'"):
+        E.run_ensemble(E.make_config(16), [0], str(tmp_path / "e"), group_work="x")
+    assert not (tmp_path / "e").exists()
+    out = tmp_path / "c"
+    with pytest.raises(SystemExit):
+        main(["ensemble", "--n", "16", "--seeds", "0", "--out", str(out), "--group-work", "both"])
+    assert "--group-work: invalid choice: 'both'" in capsys.readouterr().err and not out.exists()
+    # a group of one rank probes a batch one state after the other, whatever it shares out
+    group = ProbeGroup(MPI.COMM_SELF)
+    with pytest.raises(ValueError, match="2 spectrum flags for 1 states"):
+        group.probe_many([object()], None, None, 0.0, spectrum=[True, False])

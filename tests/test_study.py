@@ -87,6 +87,9 @@ BAD = [
     (TINY + '[[ensemble]]\nn = 16\nseeds = "4-5"\n', "ensemble[2] (n = 16).n: N = 16 is given twice"),
     (TINY + "ranks_per_run = 0\n", "ranks_per_run: expected an integer >= 1, got 0"),
     (TINY + "ranks_per_run = true\n", "ranks_per_run: expected an integer, got a boolean"),
+    ("group_work = 3\n" + TINY, "group_work: expected one of 'probes', 'solves', got 3"),
+    (TINY + "group_work = 'both'\n", "ensemble[1] (n = 16).group_work: expected one of 'probes', 'solves', "
+                                     "got 'both'"),
     ("[scene]\nseed = 3\n" + TINY, "scene.seed: not allowed in a study"),
     (TINY + "[ensemble.scene]\nseed = 3\n", "ensemble[1] (n = 16): scene.seed: not allowed"),
     (TINY + "[ensemble.scene]\nn = 32\n", "scene.n: not allowed in a study"),
@@ -152,11 +155,14 @@ def test_a_folder_of_another_configuration_is_refused_before_any_work(tmp_path, 
 def test_the_study_is_a_frozen_dataclass_with_the_ensemble_configuration(tmp_path):
     path = _write(tmp_path, "ranks_per_run = 1\n[solver]\ngranfail_trigger_svd_eps_tol = 1e-10\n" + TINY
                   + "[ensemble.loading]\nt_max = 80\n"
-                  + '[[ensemble]]\nn = 32\nseeds = {first = 7, count = 3}\nranks_per_run = 2\n')
+                  + '[[ensemble]]\nn = 32\nseeds = {first = 7, count = 3}\nranks_per_run = 2\n'
+                  + 'group_work = "solves"\n')
     st = S.read_study(path)
     assert st.out == str(tmp_path / "s") and st.path == path
-    assert [(e.n, e.seeds, e.seeds_text, e.ranks_per_run) for e in st.ensembles] == [
-        (16, (0, 1), "0-1", 1), (32, (7, 8, 9), "7-9", 2)]
+    assert [(e.n, e.seeds, e.seeds_text, e.ranks_per_run, e.group_work) for e in st.ensembles] == [
+        (16, (0, 1), "0-1", 1, "probes"), (32, (7, 8, 9), "7-9", 2, "solves")]
+    plan = S.plan(st, processes=2)["ensembles"]
+    assert [r["command"][-4:] for r in plan][1] == ["--ranks-per-run", "2", "--group-work", "solves"]
     assert st.solver == (("granfail_trigger_svd_eps_tol", "1e-10"),)
     # the shared configuration, with the per-N override on top of it for N = 16 only
     assert st.ensembles[0].config().given == E.make_config(16, sets=FAST[:3] + ["loading.t_max=80"]).given

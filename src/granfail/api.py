@@ -64,7 +64,7 @@ def _finish(writer: RunWriter, run_path: str, t_wall: float) -> dict:
 
 
 def trigger_run(path: str, options: TriggerOptions | None = None, progress=None, comm=None,
-                interrupt=None) -> TriggerReport | None:
+                interrupt=None, group_work: str = "probes") -> TriggerReport | None:
     """The trigger analysis (:func:`granfail.trigger.analysis.analyse_run`) of
     the finished run at ``path`` (its folder or run.h5), written next to it:
     the full report as trigger.json, its summary keys merged into
@@ -75,11 +75,14 @@ def trigger_run(path: str, options: TriggerOptions | None = None, progress=None,
 
     ``comm`` as for analyse_run: on a communicator of several ranks the call
     is collective, its rank 0 alone reads and writes the files and returns
-    the report, the other ranks join its solves and return None.
+    the report, the other ranks make its probes (``group_work="probes"``,
+    whole, each on one rank: the report of one rank) or join its solves
+    (``"solves"``: one probe's factors spread over the ranks) and return
+    None (:mod:`granfail.trigger.group`).
     ``interrupt``: a callable asked before each probe; when it returns true
     the analysis raises :class:`granfail.trigger.analysis.TriggerInterrupted`
     and writes nothing (the run's files are as they were)."""
-    return collective(comm, lambda handle: _trigger_run(path, options, progress, handle, interrupt))
+    return collective(comm, lambda handle: _trigger_run(path, options, progress, handle, interrupt), group_work)
 
 
 def _trigger_run(path, options, progress, comm, interrupt=None) -> TriggerReport:

@@ -1,7 +1,8 @@
 """``granfail ensemble``: one run per seed, serially or on every rank of ``mpirun``.
 
     granfail ensemble --n N --seeds A-B[,C-D,...] --out DIR [--config FILE] [--set SECTION.KEY=VALUE]
-                      [--ranks-per-run R] [--overwrite] [--quiet] [--json PATH|-]
+                      [--ranks-per-run R] [--group-work probes|solves] [--overwrite] [--quiet]
+                      [--json PATH|-]
     mpirun -n P granfail ensemble ...
 
 Each seed S runs (prepare, load until failure, then the trigger analysis when
@@ -31,10 +32,14 @@ With ``--ranks-per-run R`` (P a multiple of R) the ranks form groups of R
 consecutive ranks, and each group works on one seed at a time
 (:mod:`granfail.groups`): its first rank claims the seed, runs the DEM and
 writes every file, while the others sleep; in the trigger analysis the
-probes' stiffness matrices and SLEPc/MUMPS solves are distributed over the
-group (:mod:`granfail.trigger.group`). With R = 1 (the default) every rank
-is a group of its own and solves alone, as a serial run does. Progress
-lines come from rank 0 alone.
+group shares out the probes (:mod:`granfail.trigger.group`), with
+``--group-work probes`` (the default) whole: each rank probes its share of
+each batch of states alone, so the results are bitwise those of one rank;
+with ``--group-work solves`` each probe's stiffness matrices and
+SLEPc/MUMPS solves are distributed over the group (one probe's factors
+spread over the ranks' memory). With R = 1 (the default) every rank is a
+group of its own and solves alone, as a serial run does. Progress lines
+come from rank 0 alone.
 
 A rerun into DIR with another configuration (``--n``, ``--config`` values,
 ``--set``) is refused unless ``--overwrite``, which removes the earlier
@@ -232,8 +237,8 @@ def _trigger(folder: str, summary: dict, probes=None, options=None, interrupt=No
     granfail has ``granfail.api.trigger_run`` (it rewrites summary.json). It
     runs on this process, with the same solvers as a serial run, so that the
     ranks of an MPI ensemble agree with a serial one; with ``probes`` (a
-    :class:`granfail.trigger.group.ProbeGroup`) the probes' PETSc/SLEPc
-    solves are shared with the other ranks of this process's group.
+    :class:`granfail.trigger.group.ProbeGroup`) the probes, or their
+    PETSc/SLEPc solves, are shared with the other ranks of this process's group.
     ``options``: the analysis' TriggerOptions (None: the defaults).
     ``interrupt``: asked between the analysis' probes (a SIGTERM stops the
     analysis within one probe; it is redone whole on a rerun)."""
@@ -318,6 +323,7 @@ class EnsembleReport:
     ran: list = field(default_factory=list)  # SeedResult of this invocation
     ranks: int = 1
     ranks_per_run: int = 1  # ranks working on one seed together (the DEM on the first of them)
+    group_work: str = "probes"  # what a group of ranks shares out in the trigger analysis
     started: str = ""
     finished: str | None = None
     interrupted_by: int | None = None  # signal number
@@ -459,19 +465,24 @@ def check_ranks_per_run(ranks_per_run, size: int) -> int:
 
 
 def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, comm=None, interrupt=None,
-                 quiet: bool = True, ranks_per_run: int = 1, trigger_options=None) -> EnsembleReport:
+                 quiet: bool = True, ranks_per_run: int = 1, trigger_options=None,
+                 group_work: str = "probes") -> EnsembleReport:
     """Bring every seed of ``seeds`` to done in ``out`` (see the module doc).
     ``comm``: an mpi4py communicator whose ranks share the work (None: this
     process alone). ``ranks_per_run``: the size of the groups of consecutive
-    ranks that work on one seed together. ``trigger_options``: the
+    ranks that work on one seed together; ``group_work``: what they share
+    out in the trigger analysis, whole probes or each probe's solves
+    (:mod:`granfail.trigger.group`). ``trigger_options``: the
     TriggerOptions of every seed's analysis (None: the defaults). Every rank
     returns the same report."""
     import contextlib
     from . import groups
-    from .trigger.group import ProbeGroup, serve
+    from .trigger.group import ProbeGroup, check_group_work, serve
     rank, size = (comm.Get_rank(), comm.Get_size()) if comm is not None else (0, 1)
     check_ranks_per_run(ranks_per_run, size)
+    check_group_work(group_work)
     rep = EnsembleReport(out=out, config=cfg, seeds=list(seeds), ranks=size, ranks_per_run=ranks_per_run,
+                         group_work=group_work,
                          started=now())
     error = None
     if rank == 0:
@@ -495,7 +506,7 @@ def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, 
         serve(group)
     else:
         # with one rank per run each rank solves alone, as a serial run
-        with (ProbeGroup(group) if ranks_per_run > 1 else contextlib.nullcontext()) as probes:
+        with (ProbeGroup(group, group_work) if ranks_per_run > 1 else contextlib.nullcontext()) as probes:
             for seed in rep.seeds:
                 if interrupt is not None and interrupt():
                     break
@@ -529,6 +540,7 @@ def run_ensemble(cfg: EnsembleConfig, seeds, out: str, overwrite: bool = False, 
 
 def register(subparsers) -> None:
     """Add the ``ensemble`` sub-command to an argparse subparsers object."""
+    from .trigger.group import GROUP_WORK
     p = subparsers.add_parser("ensemble", help="one run per seed (serially, or shared by the ranks of mpirun)",
                               description=__doc__.split("\n\n")[1].replace("\n", " "))
     p.add_argument("--n", type=int, required=True, help="number of grains of every packing")
@@ -539,7 +551,11 @@ def register(subparsers) -> None:
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="set one configuration key")
     p.add_argument("--ranks-per-run", type=int, default=1, metavar="R",
                    help="ranks per seed (default 1): groups of R consecutive ranks each work on one seed, the DEM "
-                        "on the group's first rank, the stiffness matrices and SLEPc solves on all R")
+                        "on the group's first rank, the probes of its trigger analysis on all R")
+    p.add_argument("--group-work", default="probes", choices=GROUP_WORK,
+                   help="what a group of --ranks-per-run ranks shares out in the trigger analysis: whole probes "
+                        "(default; each rank probes alone, the results are those of one rank) or each probe's "
+                        "stiffness matrices and SLEPc/MUMPS solves (one probe's factors over the ranks' memory)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an ensemble of another configuration in DIR (removes its seed folders)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -584,7 +600,7 @@ def cmd_ensemble(args) -> int:
         check_ranks_per_run(args.ranks_per_run, 1 if comm is None else comm.Get_size())
         with StopRequest() as stop:
             rep = run_ensemble(cfg, seeds, args.out, overwrite=args.overwrite, comm=comm, interrupt=stop,
-                               quiet=args.quiet, ranks_per_run=args.ranks_per_run)
+                               quiet=args.quiet, ranks_per_run=args.ranks_per_run, group_work=args.group_work)
     except EnsembleError as e:
         raise CLIError(str(e)) from None
     if comm is None or comm.Get_rank() == 0:

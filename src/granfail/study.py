@@ -4,12 +4,12 @@
     mpirun -n P granfail study STUDY.toml ...
 
 The study file lists the ensembles (``[[ensemble]]``: ``n``, ``seeds``, and
-optionally ``ranks_per_run`` and configuration overrides), the granfail
+optionally ``ranks_per_run``, ``group_work`` and configuration overrides), the granfail
 configuration they share (``[scene]``, ``[preparation]``, ``[loading]``,
 ``[loading.failure]``, exactly as ``--config`` files), PETSc solver options
 (``[solver]``) and the output folder (``out``). The whole file is checked
 before any work: an unknown key, a wrong type, an empty seed range, N < 2, a
-repeated N, a seed in the configuration or a bad ``ranks_per_run`` is a
+repeated N, a seed in the configuration or a bad ``ranks_per_run`` or ``group_work`` is a
 one-line error naming the key, and nothing is written.
 
 Each N then runs as ``granfail ensemble`` would (:func:`granfail.ensemble.run_ensemble`)
@@ -40,8 +40,10 @@ STUDY_FILE = "study.json"
 FORMAT = "granfail-study"
 FORMAT_VERSION = 1
 CONFIG_SECTIONS = ("scene", "preparation", "loading")
-TOP_KEYS = ("out", "ranks_per_run", "solver", "ensemble") + CONFIG_SECTIONS
-ENSEMBLE_KEYS = ("n", "seeds", "ranks_per_run") + CONFIG_SECTIONS
+TOP_KEYS = ("out", "ranks_per_run", "group_work", "solver", "ensemble") + CONFIG_SECTIONS
+ENSEMBLE_KEYS = ("n", "seeds", "ranks_per_run", "group_work") + CONFIG_SECTIONS
+#: the values of group_work (granfail.trigger.group.GROUP_WORK, spelled out to keep this module light)
+GROUP_WORK = ("probes", "solves")
 
 
 class StudyError(ValueError):
@@ -60,6 +62,7 @@ class StudyEnsemble:
     seeds_text: str
     ranks_per_run: int = 1
     sets: tuple = ()
+    group_work: str = "probes"
 
     @property
     def folder(self) -> str:
@@ -104,6 +107,12 @@ def _int(where: str, v, least: int) -> int:
         raise StudyError(f"{where}: expected an integer, got {_kind(v)}")
     if v < least:
         raise StudyError(f"{where}: expected an integer >= {least}, got {v}")
+    return v
+
+
+def _group_work(where: str, v) -> str:
+    if v not in GROUP_WORK:
+        raise StudyError(f"{where}: expected one of {', '.join(repr(x) for x in GROUP_WORK)}, got {v!r}")
     return v
 
 
@@ -215,6 +224,7 @@ def read_study(path: str, out: str | None = None) -> Study:
     default_out = os.path.join(home, os.path.splitext(os.path.basename(path))[0])
     folder = os.path.abspath(out) if out else os.path.normpath(os.path.join(home, data.get("out", default_out)))
     ranks = _int(f"{src}ranks_per_run", data.get("ranks_per_run", 1), 1)
+    work = _group_work(f"{src}group_work", data.get("group_work", "probes"))
     solver = _solver(f"{src}solver", data.get("solver", {}))
     shared = _config(path, data)
     entries = data.get("ensemble")
@@ -237,7 +247,8 @@ def read_study(path: str, out: str | None = None) -> Study:
         seeds, text = _seeds(f"{where}.seeds", entry["seeds"])
         r = _int(f"{where}.ranks_per_run", entry.get("ranks_per_run", ranks), 1)
         ens = StudyEnsemble(n=n, seeds=seeds, seeds_text=text, ranks_per_run=r,
-                            sets=_sets(shared, _config(where, entry)))
+                            sets=_sets(shared, _config(where, entry)),
+                            group_work=_group_work(f"{where}.group_work", entry.get("group_work", work)))
         try:
             ens.config()  # builds every parameter object once
         except (EnsembleError, ParameterError) as e:
@@ -299,8 +310,11 @@ def plan(study: Study, only_n=None, processes: int = 1) -> dict:
         cmd += [w for s in ens.sets for w in ("--set", s)]
         if ens.ranks_per_run != 1:
             cmd += ["--ranks-per-run", str(ens.ranks_per_run)]
+            if ens.group_work != "probes":
+                cmd += ["--group-work", ens.group_work]
         rows.append({"n": ens.n, "folder": ens.folder, "seeds": ens.seeds_text, "n_seeds": len(ens.seeds),
-                     "ranks_per_run": ens.ranks_per_run, "folder_state": state, "done": len(t.done),
+                     "ranks_per_run": ens.ranks_per_run, "group_work": ens.group_work,
+                     "folder_state": state, "done": len(t.done),
                      "failed": len(t.failed), "missing": len(t.missing), "set": list(ens.sets),
                      "command": cmd, "runnable": processes % ens.ranks_per_run == 0})
     return {"format": FORMAT + "-plan", "study": study.path, "out": study.out, "processes": processes,
@@ -316,6 +330,7 @@ class EnsembleOutcome:
     seeds: str
     n_seeds: int
     ranks_per_run: int
+    group_work: str = "probes"
     done: int = 0
     failed: int = 0
     missing: int = 0
@@ -361,7 +376,8 @@ def _outcome(study: Study, ens: StudyEnsemble, old: dict) -> EnsembleOutcome:
     from .ensemble import format_seeds
     t = _tally(os.path.join(study.out, ens.folder), ens.seeds)
     o = EnsembleOutcome(n=ens.n, folder=ens.folder, seeds=ens.seeds_text, n_seeds=len(ens.seeds),
-                        ranks_per_run=ens.ranks_per_run, done=len(t.done), failed=len(t.failed),
+                        ranks_per_run=ens.ranks_per_run, group_work=ens.group_work, done=len(t.done),
+                        failed=len(t.failed),
                         missing=len(t.missing), untriggered=len(t.untriggered), failed_seeds=t.failed,
                         missing_seeds=format_seeds(t.missing))
     prev = old.get(ens.n) or {}
@@ -465,7 +481,8 @@ def run_study(study: Study, only_n=None, comm=None, interrupt=None, quiet: bool 
                       file=sys.stderr, flush=True)
             t0 = time.perf_counter()
             rep = run_ensemble(ens.config(), list(ens.seeds), os.path.join(study.out, ens.folder), comm=comm,
-                               interrupt=interrupt, quiet=quiet, ranks_per_run=ens.ranks_per_run)
+                               interrupt=interrupt, quiet=quiet, ranks_per_run=ens.ranks_per_run,
+                               group_work=ens.group_work)
             ran[ens.n] = (time.perf_counter() - t0, rep.interrupted_by)
             if rep.interrupted_by is not None:
                 signal_seen = rep.interrupted_by

@@ -25,9 +25,11 @@ Pipeline (Secs. IV-V; every threshold is a field of :class:`TriggerOptions`):
 6. **Circuits** (Table III) of the network just before the trigger.
 
 Times in the report are loading times (``t - t_start``) unless named
-otherwise. On a communicator of several ranks everything but the probes'
-PETSc/SLEPc solves runs on its rank 0, the replay included (:mod:`.group`
-says why).
+otherwise. On a communicator of several ranks everything but the probes
+runs on its rank 0, the replay included; the probes of each batch of
+independent states are shared out over the ranks, whole (the default:
+the report is bitwise that of one rank) or by their solves (:mod:`.group`
+says why and when).
 """
 from __future__ import annotations
 
@@ -173,7 +175,9 @@ class TriggerReport:
     wall_time: float = 0.0
     replay_steps: int = 0
     solver_ranks: int = 1   # ranks of the communicator of the probes' PETSc/SLEPc solves
-    group_probes: int = 0   # probes solved on a group of several ranks (the others on rank 0 alone)
+    group_probes: int = 0   # probes solved together on a group of several ranks (group work "solves")
+    group_ranks: int = 1    # ranks of the group that shared out the probes
+    helper_probes: int = 0  # probes made whole by the group's other ranks (group work "probes")
     state_before: object = field(default=None, repr=False)   # States for figures (not in to_dict)
     state_during: object = field(default=None, repr=False)
 
@@ -230,6 +234,7 @@ class TriggerReport:
         d = {"status": self.status, **self.summary(), "t_failure": self.t_failure,
              "max_overlap": self.max_overlap, "replay_steps": self.replay_steps,
              "solver_ranks": self.solver_ranks, "group_probes": self.group_probes,
+             "group_ranks": self.group_ranks, "helper_probes": self.helper_probes,
              "onset": self.onset, "fits": self.fits, "later_search": asdict(self.later_search),
              "changes": [asdict(c) for c in self.changes],
              "probes": {"before": probe(self.before), "after": probe(self.after),
@@ -284,6 +289,19 @@ class _Analysis:
         return probe_state(state, self.params, self.proto, self.t_start, spectrum=spectrum,
                            dense_limit=self.o.dense_limit, comm=self.comm)
 
+    def probe_many(self, states: list, spectrum=False) -> list:
+        """The probes of independent states (one ``spectrum`` flag, or one per
+        state): on a group that shares out whole probes, spread over its
+        ranks (:meth:`.group.ProbeGroup.probe_many`), else one by one."""
+        flags = list(spectrum) if isinstance(spectrum, (list, tuple)) else [spectrum] * len(states)
+        if self.group is None or self.group.work != "probes":
+            return [self.probe(s, spectrum=f) for s, f in zip(states, flags)]
+        if self.interrupt is not None and self.interrupt():
+            raise TriggerInterrupted(f"trigger analysis interrupted after {self.probes_made} probe(s)")
+        self.probes_made += len(states)
+        return self.group.probe_many(states, self.params, self.proto, self.t_start, spectrum=flags,
+                                     dense_limit=self.o.dense_limit)
+
     def change(self, ev, k) -> StatusChange:
         return StatusChange(i=int(ev.i[k]), j=int(ev.j[k]), old=STATUS_NAMES[int(ev.old[k])],
                             new=STATUS_NAMES[int(ev.new[k])], t=float(ev.time[k] - self.t_start),
@@ -324,14 +342,19 @@ class _Analysis:
                     staircase = (f"slow failure: confirmed at {tf:.6g}; E_kin stays above its background from "
                                  f"the crossing at {first:.6g} on; ")
                     onset, fs, tf = o2, fs2, first
-        if not onset.ok and o.max_background_gap > o.onset.background_gap:
-            # a creep into failure longer than the gap (large packings): widen the gap
-            o2, fs2 = self.onset_near(ser, tf, replace(o.onset, max_background_gap=o.max_background_gap))
+        for name, crit in o.onset_tries() if not onset.ok else ():
+            # a creep into failure longer than the gap (large packings): widen the gap; then the
+            # same against a shorter background, for bursts closer together than its window
+            o2, fs2 = self.onset_near(ser, tf, crit)
             if o2.ok:
                 staircase = (f"creep: E_kin above its background through the last "
                              f"{o2.criterion.background_gap / 2:g} before failure, onset with a gap of "
-                             f"{o2.criterion.background_gap:g}; ")
+                             f"{o2.criterion.background_gap:g}"
+                             + (f" against the median of the {crit.background_window:g} before it (bursts "
+                                "closer together than the background window)" if name == "bursts" else "")
+                             + "; ")
                 onset, fs = o2, fs2
+                break
         rep = TriggerReport(status="ok", t_failure=tf, fine={"t": fs.time, "ekin": fs.ekin}, reason=staircase)
         rep.onset = {k: v for k, v in onset.to_dict().items() if k != "criterion"}
         rp = self.replay
@@ -364,13 +387,16 @@ class _Analysis:
                                       anchor_interval=0.25)
         self.progress("probing the trigger")
         before_state = rp.state_at(first_step - 1)
-        rep.before = self.probe(before_state, spectrum=True)
         after_state = rp.state_at(last_step)
-        rep.after = self.probe(after_state, spectrum=True)
         s_m, s_p = rp.states_at([rp.step_of(tt - o.table_offset), rp.step_of(tt + o.table_offset)])
-        rep.table = {"before": self.probe(s_m, spectrum=True), "during": self.probe(s_p, spectrum=True)}
+        following = self.following(last_step)
+        # one batch: Table IV's four states with their spectra and the motion followed after the trigger
+        probes = self.probe_many([before_state, after_state, s_m, s_p] + following,
+                                 spectrum=[True] * 4 + [False] * len(following))
+        rep.before, rep.after = probes[0], probes[1]
+        rep.table = {"before": probes[2], "during": probes[3]}
         rep.state_during = s_p
-        during, overlaps = self.follow(rep.after, last_step)
+        during, overlaps = probes[4:], [overlap_with(rep.after, s) for s in following]
         self.fit(rep)
         m = classify(rep.before, rep.after, during, overlaps, [], exponential_rate=rep.beta_total_fit,
                      criterion=o.rules)
@@ -390,7 +416,7 @@ class _Analysis:
         self.budget(rep)
         grid = np.arange(tt - o.series_before, tt + o.series_after + 1e-9, o.series_interval)
         grid = grid[grid >= rp.loading_time(rp.start_step)]
-        rep.series = _probe_series([self.probe(s) for s in rp.states_at([rp.step_of(x) for x in grid])], tt)
+        rep.series = _probe_series(self.probe_many(rp.states_at([rp.step_of(x) for x in grid])), tt)
         rep.state_before = before_state
         net = contact_network(before_state)
         rep.circuits = network_circuits(net, rattlers=_rattlers(net)).to_dict()
@@ -448,14 +474,13 @@ class _Analysis:
                 return float(t[k])
         return math.inf
 
-    def follow(self, after: Probe, step: int, points: int | None = None):
-        """Probes of the motion through follow_time after ``step``, and their
-        overlaps with the nontrivial null modes of ``after``."""
+    def following(self, step: int, points: int | None = None) -> list:
+        """The states of the motion through follow_time after ``step``
+        (``points`` of them, default one per follow_interval)."""
         o = self.o
         n = points or max(1, int(round(o.rules.follow_time / o.follow_interval)))
         steps = [step + max(1, int(round(k * o.rules.follow_time / n / self.dt))) for k in range(1, n + 1)]
-        states = self.replay.states_at(steps)
-        return [self.probe(s) for s in states], [overlap_with(after, s) for s in states]
+        return self.replay.states_at(steps)
 
     def later_changes(self, ev, te, comp, t_trigger, t_failure, reference: Probe, search: LaterSearch):
         """The status changes after the trigger up to failure for the ambushed rule, as the rule asks
@@ -466,9 +491,11 @@ class _Analysis:
 
         def examine(k):
             step = int(ev.step[k])
-            before = self.probe(self.replay.state_at(step - 1), spectrum=True)
-            after = self.probe(self.replay.state_at(step), spectrum=True)
-            during, overlaps = self.follow(after, step, points=5)
+            around = [self.replay.state_at(step - 1), self.replay.state_at(step)]
+            following = self.following(step, points=5)
+            before, after, *during = self.probe_many(around + following,
+                                                     spectrum=[True, True] + [False] * len(following))
+            overlaps = [overlap_with(after, s) for s in following]
             return LaterChange(event=int(k), before=before, after=after, during=during, overlaps=overlaps,
                                early_rate=_log_rate(self.t, self.e, t_trigger, float(te[k])),
                                late_rate=_log_rate(self.t, self.e, float(te[k]), t_failure))
@@ -516,7 +543,7 @@ class _Analysis:
             if sel.size > self.o.budget_points:
                 sel = sel[np.linspace(0, sel.size - 1, self.o.budget_points).round().astype(int)]
             steps = [self.replay.step_of(ft[k]) for k in sel]
-            probes = [self.probe(s) for s in self.replay.states_at(steps)]
+            probes = self.probe_many(self.replay.states_at(steps))
             c = contributions(probes, g)
             rep.energy[name] = None if c is None else c.to_dict()
             rep.budget[name] = _probe_series(probes, rep.t_trigger)
@@ -528,7 +555,7 @@ def _rattlers(net):
 
 
 def analyse_run(path, options: TriggerOptions = TriggerOptions(), comm=None,
-                progress=None, interrupt=None) -> TriggerReport | None:
+                progress=None, interrupt=None, group_work: str = "probes") -> TriggerReport | None:
     """The trigger analysis (module docstring) of the finished run at ``path``
     (a run folder or its run.h5). ``progress``, if given, receives short
     messages as the steps start.
@@ -536,13 +563,14 @@ def analyse_run(path, options: TriggerOptions = TriggerOptions(), comm=None,
     ``comm``: where the probes' PETSc/SLEPc solves run. None or one rank:
     this process does everything. A communicator of several ranks: the call
     is collective on it; its rank 0 reads the run, replays and classifies,
-    and returns the report, the other ranks join rank 0's solves
-    (:mod:`.group`) and return None. A :class:`~.group.ProbeGroup`: this is
-    rank 0 of a group whose other ranks are already in
-    :func:`~.group.serve` (an ensemble keeps them there across seeds).
+    and returns the report, the other ranks make rank 0's probes or join
+    their solves (``group_work``, :mod:`.group`) and return None. A
+    :class:`~.group.ProbeGroup`: this is rank 0 of a group whose other ranks
+    are already in :func:`~.group.serve` (an ensemble keeps them there
+    across seeds; its own work then counts, not ``group_work``).
     ``interrupt``: a callable asked before each probe; true raises
     :class:`TriggerInterrupted` (a batch job's SIGTERM)."""
-    return collective(comm, lambda handle: _analyse(path, options, handle, progress, interrupt))
+    return collective(comm, lambda handle: _analyse(path, options, handle, progress, interrupt), group_work)
 
 
 def _analyse(path, options, handle, progress, interrupt=None) -> TriggerReport:
@@ -552,11 +580,13 @@ def _analyse(path, options, handle, progress, interrupt=None) -> TriggerReport:
     with RunFile(str(path)) as rf:
         if not rf.finished:
             raise ValueError(f"{path}: the run is not finished (granfail resume continues it)")
-        shared = group.shared if group is not None else 0
+        shared, handed = (group.shared, group.handed_out) if group is not None else (0, 0)
         rep = _Analysis(rf, options, comm=comm, progress=progress, group=group, interrupt=interrupt).run()
     rep.wall_time = _time.perf_counter() - t0
     if group is not None:
-        rep.solver_ranks, rep.group_probes = group.comm.Get_size(), group.shared - shared
+        rep.group_ranks = group.comm.Get_size()
+        rep.solver_ranks = rep.group_ranks if group.work == "solves" else 1
+        rep.group_probes, rep.helper_probes = group.shared - shared, group.handed_out - handed
     elif comm is not None:
         rep.solver_ranks = mpi_comm(comm).Get_size()
     return rep

@@ -1,39 +1,69 @@
 """The probes of one trigger analysis shared by a group of ranks.
 
 The replay runs on the group's rank 0 alone, and the states it reaches are
-sent to the other ranks for the probes that need PETSc/SLEPc; the rest of
-the analysis (onset, classification, fits, circuits) is rank 0's too.
-Replaying on every rank would also be exact (the kernel is deterministic),
-but it would run the same DEM on every core of the group, taking them from
-whatever else runs on the machine while the solves are idle, and it
-relies on every rank computing bitwise alike (the same binary and CPU
-kind on every node). A state sent is the same bytes on every rank, so
-every rank takes the same branch of :func:`~.probe.probe_state` and the
-same collective calls in it.
+sent to the other ranks for the probes; the rest of the analysis (onset,
+classification, fits, circuits) is rank 0's too. Replaying on every rank
+would also be exact (the kernel is deterministic), but it would run the
+same DEM on every core of the group, taking them from whatever else runs
+on the machine while the solves are idle, and it relies on every rank
+computing bitwise alike (the same binary and CPU kind on every node).
 
+What the ranks share out (``work``, :data:`GROUP_WORK`):
+
+* ``"probes"`` (the default): whole probes. The analysis asks for its
+  probes in batches of independent states (Table IV's four, the motion
+  followed after a change, the series, the budget;
+  :meth:`ProbeGroup.probe_many`), and rank r of R probes the states
+  r, r + R, ... of a batch alone, on COMM_SELF, exactly as a serial run
+  does; the Probes come back to rank 0. So the report is bitwise that of
+  one rank, and R ranks make a batch up to R times faster. Each rank holds
+  the factors of its own probe: R times one probe's memory. A probe asked
+  for alone (the bisection of the later-change search, whose next state
+  depends on the last) is rank 0's.
+* ``"solves"``: each probe's solves. Rank 0 sends one state at a time and
+  every rank joins its PETSc matrices and SLEPc/MUMPS solves on the group
+  communicator, so one probe's factors are spread over the ranks: for
+  packings whose factors do not fit one rank's memory. On one machine this
+  is slower than one rank (README, "one rank against two"), and the last
+  digits of what comes from the solves depend on the ranks.
+
+A state sent is the same bytes on every rank, so every rank takes the same
+branch of :func:`~.probe.probe_state` and the same collective calls in it.
 Rank 0 keeps a :class:`ProbeGroup` (a context manager) and probes through
-it; the other ranks sit in :func:`serve` until it is closed. A probe small
-enough for LAPACK (:func:`~.probe.uses_solvers` is False) is done on rank
-0 alone, without a message: it has no collective call. In a sparse probe
-the ranks agree twice (:class:`_Agreements`): just before the solves, so
-that a failure in the local work before them (on any rank, even on one
-alone) makes every rank skip them instead of leaving the others waiting
-in a collective call, and after the probe. An exception on any rank is
-raised on rank 0 (a RuntimeError naming the rank, which
+it; the other ranks sit in :func:`serve` until it is closed. With
+``"solves"``, a probe small enough for LAPACK (:func:`~.probe.uses_solvers`
+is False) is done on rank 0 alone, without a message: it has no collective
+call; in a sparse probe the ranks agree twice (:class:`_Agreements`): just
+before the solves, so that a failure in the local work before them (on any
+rank, even on one alone) makes every rank skip them instead of leaving the
+others waiting in a collective call, and after the probe. With
+``"probes"`` nothing is collective: a helper that fails in a batch answers
+with its error instead of its Probes. Either way an exception on any rank
+is raised on rank 0 (a RuntimeError naming the rank, which
 :func:`granfail.api.trigger_run` records as the analysis' error). (An
-exception that some ranks raise and others do not inside a solve cannot be
-caught this way; the solvers raise alike on every rank because their
-checks use replicated data.)
+exception that some ranks raise and others do not inside a distributed
+solve cannot be caught this way; the solvers raise alike on every rank
+because their checks use replicated data.)
 """
 from __future__ import annotations
 
 from ..groups import POLL, mpi_comm, receive, send_to_helpers
 from .probe import DENSE_LIMIT, Probe, probe_state, uses_solvers
 
-__all__ = ["ProbeGroup", "serve", "collective", "TAG"]
+__all__ = ["ProbeGroup", "serve", "collective", "check_group_work", "GROUP_WORK", "TAG", "REPLY_TAG"]
 
-#: message tag of the probe requests
+#: message tags of the probe requests and of a batch's answers
 TAG = 7201
+REPLY_TAG = 7202
+#: what the ranks of a group share out (module docstring)
+GROUP_WORK = ("probes", "solves")
+
+
+def check_group_work(work) -> str:
+    """``work`` if it is one of :data:`GROUP_WORK`, else ValueError (one line)."""
+    if work not in GROUP_WORK:
+        raise ValueError(f"group work {work!r}: expected one of {', '.join(GROUP_WORK)}")
+    return work
 
 
 def _one_line(exc: BaseException) -> str:
@@ -99,22 +129,65 @@ def _probe_together(comm, state, kw) -> Probe:
 class ProbeGroup:
     """Rank 0's side of a group whose other ranks are in :func:`serve`."""
 
-    def __init__(self, comm):
+    def __init__(self, comm, work: str = "probes"):
         self.comm = mpi_comm(comm)
         if self.comm.Get_rank() != 0:
             raise ValueError("a ProbeGroup is held by rank 0 of its communicator; the others serve()")
+        self.work = check_group_work(work)
         self.closed = False
-        self.shared = 0  # probes solved on the group
+        self.shared = 0  # probes solved together on the group ("solves")
+        self.handed_out = 0  # probes made whole by another rank of the group ("probes")
 
     def probe(self, state, params, protocol, t_start: float, spectrum: bool = False,
               dense_limit: int = DENSE_LIMIT) -> Probe:
+        """One probe: with ``"solves"`` on the whole group (when it has solves), else on rank 0 alone."""
         kw = dict(params=params, protocol=protocol, t_start=t_start, spectrum=spectrum, dense_limit=dense_limit)
-        if self.comm.Get_size() == 1 or not uses_solvers(state, dense_limit):
+        if self.work == "probes" or self.comm.Get_size() == 1 or not uses_solvers(state, dense_limit):
             return probe_state(state, **kw)
         send_to_helpers(self.comm, ("probe", state, kw), TAG)
         pr = _probe_together(self.comm, state, kw)
         self.shared += 1
         return pr
+
+    def probe_many(self, states: list, params, protocol, t_start: float, spectrum=False,
+                   dense_limit: int = DENSE_LIMIT) -> list:
+        """The Probes of independent ``states``, in their order. ``spectrum``:
+        one flag for all, or one per state. With ``"probes"`` rank r of R
+        probes states r, r + R, ... alone (module docstring); with
+        ``"solves"`` they are probed one after the other on the group."""
+        flags = list(spectrum) if isinstance(spectrum, (list, tuple)) else [bool(spectrum)] * len(states)
+        if len(flags) != len(states):
+            raise ValueError(f"{len(flags)} spectrum flags for {len(states)} states")
+        size = self.comm.Get_size()
+        if self.work == "solves" or size == 1 or len(states) < 2:
+            return [self.probe(s, params, protocol, t_start, spectrum=f, dense_limit=dense_limit)
+                    for s, f in zip(states, flags)]
+        kw = dict(params=params, protocol=protocol, t_start=t_start, dense_limit=dense_limit)
+        share = {r: list(range(r, len(states), size)) for r in range(size)}
+        helpers = [r for r in range(1, size) if share[r]]
+        for r in helpers:  # first the helpers' shares, so that they work while rank 0 does its own
+            self.comm.send(("batch", [(states[k], flags[k]) for k in share[r]], kw), dest=r, tag=TAG)
+        out: list = [None] * len(states)
+        mine = None
+        try:
+            for k in share[0]:
+                out[k] = probe_state(states[k], spectrum=flags[k], **kw)
+        except Exception as e:  # raised once every helper has answered: each answers exactly once
+            mine = e
+        theirs = None
+        for r in helpers:
+            status, payload = receive(self.comm, r, REPLY_TAG)
+            if status == "ok":
+                for k, pr in zip(share[r], payload):
+                    out[k] = pr
+            elif theirs is None:
+                theirs = RuntimeError(f"rank {r} of the group failed in a probe: {payload}")
+        if mine is not None:
+            raise mine
+        if theirs is not None:
+            raise theirs
+        self.handed_out += sum(len(share[r]) for r in helpers)
+        return out
 
     def close(self) -> None:
         """Release the other ranks from :func:`serve` (once)."""
@@ -139,6 +212,15 @@ def serve(comm, poll: float = POLL) -> int:
         msg = receive(comm, 0, TAG, poll)
         if msg[0] == "stop":
             return done
+        if msg[0] == "batch":  # whole probes, on this rank alone: the Probes (or the error) go back
+            _, items, kw = msg
+            try:
+                reply = ("ok", [probe_state(state, spectrum=flag, **kw) for state, flag in items])
+            except Exception as e:  # noqa: BLE001 - rank 0 raises it, naming this rank
+                reply = ("error", _one_line(e))
+            comm.send(reply, dest=0, tag=REPLY_TAG)
+            done += len(items)
+            continue
         _, state, kw = msg
         try:
             _probe_together(comm, state, kw)  # rank 0 keeps the result
@@ -147,13 +229,14 @@ def serve(comm, poll: float = POLL) -> int:
         done += 1
 
 
-def collective(comm, work):
+def collective(comm, work, group_work: str = "probes"):
     """``work(handle)`` on rank 0 of ``comm`` while its other ranks
     :func:`serve`; work's result on rank 0, None on the others. ``handle``
     is what rank 0 probes with: ``comm`` itself when it is None, of one
     rank, or a :class:`ProbeGroup` already (its other ranks serve
-    elsewhere), else a ProbeGroup opened for the call and closed after it,
-    also when ``work`` raises."""
+    elsewhere), else a ProbeGroup sharing out ``group_work`` opened for the
+    call and closed after it, also when ``work`` raises."""
+    check_group_work(group_work)
     if isinstance(comm, ProbeGroup):
         return work(comm)
     comm = mpi_comm(comm)
@@ -162,5 +245,5 @@ def collective(comm, work):
     if comm.Get_rank() != 0:
         serve(comm)
         return None
-    with ProbeGroup(comm) as group:
+    with ProbeGroup(comm, group_work) as group:
         return work(group)
