@@ -215,3 +215,17 @@ def test_the_readme_lists_the_current_defaults(capsys):
     readme = pathlib.Path(__file__).resolve().parents[1] / "README.md"
     assert main(["config", "--defaults"]) == 0
     assert capsys.readouterr().out.rstrip() in readme.read_text()
+
+
+def test_the_trigger_line_names_the_first_changes_of_a_large_compound_trigger():
+    """At N = 16384 a compound trigger holds hundreds of changes: the line names four and counts them."""
+    from granfail.cli import _trigger_line
+    from granfail.trigger.analysis import StatusChange, TriggerReport
+    rep = TriggerReport(status="ok", kind="compound", t_trigger=1.0, R_trigger=0.5, mechanism="unclassified")
+    rep.changes = [StatusChange(i=k, j=k + 1, old="sticking", new="sliding+", t=1.0, step=5, kind="sliding")
+                   for k in range(700)]
+    line = _trigger_line(rep)
+    assert "[0-1 sticking->sliding+, 1-2 sticking->sliding+, 2-3 sticking->sliding+, 3-4 sticking->sliding+, " \
+           "... 700 in all]" in line and "4-5" not in line
+    rep.changes = rep.changes[:2]
+    assert "[0-1 sticking->sliding+, 1-2 sticking->sliding+]" in _trigger_line(rep)

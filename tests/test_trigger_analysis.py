@@ -133,6 +133,8 @@ def test_options_validated():
         TriggerOptions(fine_interval=0.0)
     with pytest.raises(ValueError, match="best_window"):
         TriggerOptions(best_window=2)
+    with pytest.raises(ValueError, match="burst_window"):
+        TriggerOptions(burst_window=-5.0)
     with pytest.raises(ValueError, match="overlap_min"):
         ClassifyCriterion(overlap_min=1.5)
 

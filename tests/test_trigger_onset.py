@@ -212,6 +212,46 @@ def test_result_types_and_validation():
             dataclasses.replace(C, **bad)
 
 
+def _bursts_then_failure(quiet=5e-6, rate=0.8, plateau=300):
+    """A large packing's last 100 time units (the shape of N = 16384, seed 10001): coarse samples
+    every 0.05 up to 96, the replay every 0.002 from there; E_kin at rest (``quiet``) but for two
+    bursts to 1e-3 over [60, 68] and [72, 84] that decay within 2; at rest over [86, 93], then a
+    creep into failure at ``rate`` per time unit (below the onset's rise_rate) up to ``plateau``
+    times the rest level, from 100 on."""
+    t = np.concatenate([np.arange(0.0, 96.0, 0.05), np.arange(96.0, 102.0, 0.002)])
+    e = np.full(t.size, quiet)
+    for a, b in ((60.0, 68.0), (72.0, 84.0)):
+        e[(t >= a) & (t < b)] = 1e-3
+        tail = (t >= b) & (t < b + 2.0)
+        e[tail] = np.maximum(quiet, 1e-3 * np.exp(-(t[tail] - b) * math.log(1e-3 / quiet) / 2.0))
+    rise = t >= 93.0
+    e[rise] = quiet * np.exp(np.minimum(rate * (t[rise] - 93.0), math.log(plateau)))
+    return t, e
+
+
+def test_bursts_closer_than_the_background_window_are_tried_with_a_shorter_one():
+    """Every background window of 20 before the failure holds part of a burst or the replay's dense
+    creep, so neither the default nor the creep try (the gap widened to 16) finds a failure 100
+    times above it. The third try of the analysis (TriggerOptions.onset_tries: the same widening
+    against the median of burst_window = 5) measures the rest level and finds the onset where the
+    creep leaves it (E_kin twice the rest level at 93 + ln 2 / 0.8 = 93.87)."""
+    from granfail.trigger.options import TriggerOptions
+    t, e = _bursts_then_failure()
+    tries = TriggerOptions().onset_tries()
+    assert [name for name, _ in tries] == ["creep", "bursts"]
+    assert find_onset(t, e, TriggerOptions().onset, t_failure=100.0).status == "no-failure"
+    creep = find_onset(t, e, tries[0][1], t_failure=100.0)
+    assert not creep.ok and creep.criterion.background_gap == 16.0
+    o = find_onset(t, e, tries[1][1], t_failure=100.0)
+    assert o.ok and o.background == 5e-6 and o.criterion.background_window == 5.0, o
+    assert 93.8 <= o.t_onset <= 93.9, o.t_onset
+    # without the option the try is not made; a series that never fails stays "no-failure"
+    assert [name for name, _ in TriggerOptions(burst_window=0.0).onset_tries()] == ["creep"]
+    assert TriggerOptions(max_background_gap=0.0).onset_tries() == []
+    flat = np.where(t >= 93.0, 5e-6, e)
+    assert find_onset(t, flat, tries[1][1], t_failure=100.0).status == "no-failure"
+
+
 def test_a_creep_that_raises_the_background_widens_the_gap():
     """The analysis joins the run's coarse series (every 0.05) to a replay 25 times denser from 4
     before failure. A creep above the quiet level there (10x, from 96 to 98) dominates the median

@@ -245,7 +245,11 @@ def _outputs(args, outcome, wall):
 def _trigger_line(rep) -> str:
     if rep.status != "ok":
         return f"trigger: none ({rep.reason})"
-    ch = ", ".join(f"{c.i}-{c.j if c.j >= 0 else 'wall' + str(-c.j - 1)} {c.old}->{c.new}" for c in rep.changes)
+    def one(c):
+        return f"{c.i}-{c.j if c.j >= 0 else 'wall' + str(-c.j - 1)} {c.old}->{c.new}"
+    # a compound trigger of a large packing holds hundreds of changes (trigger.json has them all)
+    ch = ", ".join(one(c) for c in rep.changes[:4]) + (
+        f", ... {len(rep.changes)} in all" if len(rep.changes) > 4 else "")
     return (f"trigger at loading time {rep.t_trigger:.4f} (R = {rep.R_trigger:.4f}): {rep.kind} [{ch}]; "
             f"mechanism {rep.mechanism} ({rep.reason}); beta = {rep.beta_total_fit:.3g} (total fit), "
             f"{rep.beta_theory:.3g} (Eq. 28); {rep.wall_time:.1f} s")
