@@ -11,6 +11,8 @@ import pytest
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), os.pardir, "scaling"))
 import scaling_charts as SC  # noqa: E402
 
+HERE_RESULTS = os.path.join(os.path.dirname(__file__), os.pardir, "scaling", "results")
+
 
 def test_power_fit_recovers_an_exact_law():
     ns = [16, 64, 256, 1024]
@@ -87,3 +89,33 @@ def test_ranks_chart_reads_the_benchmarks_and_says_what_is_missing(tmp_path):
     assert "0.75x (slower)" in RC.markdown(data)
     assert RC.main(["--results", str(tmp_path), "--out", str(tmp_path)]) == 0
     assert (tmp_path / "scaling_ranks.png").stat().st_size > 0 and (tmp_path / "scaling_ranks.md").exists()
+
+
+def test_the_readme_blocks_are_replaced_between_their_markers_only():
+    import readme_tables as R
+    with open(os.path.join(HERE_RESULTS, "scaling_tables.md")) as fh:
+        md = fh.read()
+    blocks = R.readme_blocks(md)
+    assert "| Table II |" not in blocks["scaling-tables"]  # tables only, not the section titles
+    assert blocks["scaling-tables"].startswith("Table II extended") and "| N | DEM on 1 rank (h) |" in blocks["sizing"]
+    readme = ("intro\n<!-- scaling-tables:begin -->\nold tables\n<!-- scaling-tables:end -->\nmiddle\n"
+              "<!-- sizing:begin -->old sizing<!-- sizing:end -->\nend\n")
+    new = R.update_readme(readme, blocks)
+    assert "old" not in new and new.startswith("intro\n<!-- scaling-tables:begin -->\nTable II extended")
+    assert "\n<!-- scaling-tables:end -->\nmiddle\n<!-- sizing:begin -->\n| N | DEM" in new and new.endswith(
+        "(the median).\n<!-- sizing:end -->\nend\n")
+    assert R.update_readme(new, blocks) == new  # rebuilding twice changes nothing
+    with pytest.raises(ValueError, match="exactly one <!-- sizing:begin -->"):
+        R.update_readme(readme.replace("<!-- sizing:end -->", ""), blocks)
+    with pytest.raises(ValueError, match="no section '## Mechanisms"):
+        R.readme_blocks(md.replace("## Mechanisms", "## Mechanismz"))
+
+
+def test_the_committed_readme_holds_the_committed_tables():
+    """The README's generated blocks are what scaling_tables.md gives (rerun scaling_charts.py --readme)."""
+    import readme_tables as R
+    with open(os.path.join(HERE_RESULTS, "scaling_tables.md")) as fh:
+        blocks = R.readme_blocks(fh.read())
+    with open(os.path.join(HERE_RESULTS, "..", "..", "README.md")) as fh:
+        readme = fh.read()
+    assert R.update_readme(readme, blocks) == readme

@@ -1,0 +1,70 @@
+"""The README's scaling tables, rebuilt from scaling_tables.md (``scaling_charts.py --readme``).
+
+The README holds two generated blocks, each between a pair of HTML comments
+that Markdown does not show:
+
+* ``<!-- scaling-tables:begin -->`` ... ``<!-- scaling-tables:end -->``:
+  Table II and Table IV extended, the compound changes at the trigger, the
+  means against N and the median cost per seed with its fitted exponents;
+* ``<!-- sizing:begin -->`` ... ``<!-- sizing:end -->``: the cluster sizing
+  table and the line that says what it was extrapolated from.
+
+Everything between a pair is replaced; the text around it is the
+README's own and is never touched. A missing or unbalanced pair, or a
+section missing from scaling_tables.md, is a ValueError naming it, and the
+README is then not written.
+"""
+from __future__ import annotations
+
+import re
+
+__all__ = ["readme_blocks", "update_readme", "MARKERS"]
+
+MARKERS = ("scaling-tables", "sizing")
+
+
+def _section(md: str, title: str) -> str:
+    m = re.search(r"^## " + re.escape(title) + r"\n\n(.*?)(?=\n## |\Z)", md, re.S | re.M)
+    if m is None:
+        raise ValueError(f"scaling_tables.md has no section '## {title}'")
+    return m.group(1).strip("\n")
+
+
+def _table(text: str) -> str:
+    return "\n".join(line for line in text.splitlines() if line.startswith("|"))
+
+
+def readme_blocks(md: str) -> dict:
+    """{marker: Markdown text} of the two README blocks, from scaling_tables.md's text."""
+    kinds = _table(_section(md, "Kinds of status change at the trigger")).splitlines()
+    cost = _section(md, "Cost per seed (median wall time, s, as run)")
+    fits = "\n".join(line for line in cost.splitlines() if line.startswith("- "))
+    tables = "\n\n".join([
+        "Table II extended (count/total and the 68 % Wilson interval; the paper's counts in the last row):",
+        _table(_section(md, "Mechanisms (Table II extended)")),
+        "Table IV extended (mean nontrivial null modes per packing at t_trigger - 0.2, at the trigger, at + 0.2):",
+        _table(_section(md, "Nontrivial null modes (Table IV extended)")),
+        "Compound status changes at the trigger:",
+        "\n".join(kinds[:2] + [line for line in kinds if line.startswith("| compound ")]),
+        "Mean +- standard error (number of packings; the quasi-static ratios only in the summaries analysed "
+        "since they were added, see below):",
+        _table(_section(md, "Trigger, growth rate, localisation")),
+        "Median wall time per seed (s), as run (see the costs below):",
+        _table(cost), fits])
+    sizing = _section(md, "Sizing for a cluster (per seed, extrapolated)")
+    basis = re.search(r"From [0-9.e+-]+ us per grain-step \(the largest N measured\) and [0-9.e+-]+ steps per "
+                      r"seed \(the median\)\.", sizing)
+    if basis is None:
+        raise ValueError("scaling_tables.md: the sizing section does not say what it is extrapolated from")
+    return {"scaling-tables": tables, "sizing": _table(sizing) + "\n\n" + basis.group(0)}
+
+
+def update_readme(readme: str, blocks: dict) -> str:
+    """``readme`` with the text between each pair of markers replaced by ``blocks[marker]``."""
+    for name, text in blocks.items():
+        begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+        if readme.count(begin) != 1 or readme.count(end) != 1 or readme.index(begin) > readme.index(end):
+            raise ValueError(f"the README needs exactly one {begin} followed by one {end}")
+        i, j = readme.index(begin) + len(begin), readme.index(end)
+        readme = readme[:i] + "\n" + text.strip("\n") + "\n" + readme[j:]
+    return readme
