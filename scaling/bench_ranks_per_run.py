@@ -196,7 +196,9 @@ def analysis_once(args) -> None:
         cpus = world.gather(cpu, root=0)
         if rank == 0:
             summary = {k: v for k, v in rep.summary().items() if k not in _VOLATILE}
-            print(json.dumps({"wall_s": wall, "rank_cpu_s": cpus, "status": rep.status,
+            with open(os.path.join(base, "summary.json")) as fh:
+                n = json.load(fh).get("n")
+            print(json.dumps({"n": n, "wall_s": wall, "rank_cpu_s": cpus, "status": rep.status,
                               "mechanism": rep.mechanism, "replay_steps": rep.replay_steps,
                               "group_ranks": rep.group_ranks, "solver_ranks": rep.solver_ranks,
                               "helper_probes": rep.helper_probes, "group_probes": rep.group_probes,
@@ -239,7 +241,7 @@ def bench_analysis(args) -> None:
                                 **{k: last[k] for k in ("status", "mechanism", "replay_steps", "group_ranks",
                                                          "solver_ranks", "helper_probes", "group_probes")}}
     one, two = got[1][0]["summary"], got[2][0]["summary"]
-    res["n"] = one.get("n")
+    res["n"] = got[1][0]["n"]
     res["summaries_identical"] = all(g["summary"] == one for g in got[1] + got[2])
     res["summaries_same_in_kind"] = all(_same_in_kind(g["summary"], one) for g in got[2])
     res["differing_keys"] = sorted(k for k in one if two.get(k) != one[k])
