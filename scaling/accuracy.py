@@ -371,10 +371,13 @@ def quasistatic(ensembles, factor: float, ref_root: str, scratch: str, run: bool
 def quasistatic_markdown(doc: dict) -> str:
     ctx = doc["context"]
     lines = ["# Quasistatic check at larger N (Fig. 2's test)", "",
-             "Made by `scaling/accuracy.py --study quasistatic`. The default-rate runs are the scaling study's own "
-             f"seeds, read from `{doc['reference_root']}` (whose checkout was at {doc['reference_head_now']} when "
-             "this was written; its runs were made by processes started earlier, perhaps at an earlier commit); "
-             "only the "
+             "Made by `scaling/accuracy.py --study quasistatic`. The default-rate runs are the study's own "
+             f"seeds, read from `{doc['reference_root']}` (one nN/ ensemble folder per N"
+             + (f"; its checkout was at {doc['reference_head_now']} when this was written, its runs were made by "
+                "processes started earlier, perhaps at an earlier commit" if doc['reference_head_now'] else
+                "; not a git checkout: folders of the scaling study and, for N <= 64, of the paper study, linked "
+                "there")
+             + "); only the "
              "slower runs were made here, the same seeds loaded at the halved rate with t_max doubled "
              f"(code {ctx['commit'] or 'unknown'}). If the loading is quasistatic "
              "the trigger load and mechanism of each seed do not change when the rate is halved. A seed whose "

@@ -130,7 +130,9 @@ def markdown(data: dict) -> str:
         s1, s2 = a["s"][1], a["s"][2]
         lu = a.get("lu_s")
         extra = f" (one LU: {lu[1]:.2f} s / {lu[2]:.2f} s)" if lu else ""
-        lines.append(f"| {a['what']}{extra} (s, median) | {s1:.3g} | {s2:.3g} | "
+        reps = f"median of {a['repeats']}" if a.get("repeats", 0) > 1 else (
+            "one run each" if a.get("repeats") == 1 else "median")
+        lines.append(f"| {a['what']}{extra} (s, {reps}) | {s1:.3g} | {s2:.3g} | "
                      f"{s1 / s2:.2f}x{'' if s2 < s1 else ' (slower)'} | {_load(a)} |")
     for m in data["missing"]:
         lines.append(f"| (no data: {m}) | | | | |")
@@ -141,7 +143,7 @@ def chart(data: dict, path: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4.2))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [1, 1.6]})
     t = data["throughput"]
     if t:
         for r in (1, 2):
@@ -166,9 +168,11 @@ def chart(data: dict, path: str) -> None:
         b.set_yticks(list(y))
         b.set_yticklabels([r["what"] for r in rows], fontsize=7)
         for i, r in zip(y, rows):
-            b.text(max(r["s"][1], r["s"][2]) * 1.02, i, f"{r['s'][1] / r['s'][2]:.2f}x", va="center", fontsize=8)
-        b.set_xlim(0, 1.15 * max(max(r["s"].values()) for r in rows))
-        b.set_xlabel("wall time (s), median (label: speed-up on 2 ranks)")
+            b.text(max(r["s"][1], r["s"][2]) * 1.08, i, f"{r['s'][1] / r['s'][2]:.2f}x", va="center", fontsize=8)
+        # the times span two decades (one SVD to a whole analysis): a log axis shows every bar
+        b.set_xscale("log")
+        b.set_xlim(0.5 * min(min(r["s"].values()) for r in rows), 3 * max(max(r["s"].values()) for r in rows))
+        b.set_xlabel("wall time (s, log scale), median (label: speed-up on 2 ranks)")
         b.set_title("analysis of one large packing", fontsize=9)
         b.legend(fontsize=8)
     else:
