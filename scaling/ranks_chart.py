@@ -78,7 +78,8 @@ def gather(results: str = RESULTS) -> dict:
             same = "identical summaries" if a.get("summaries_identical") else (
                 "summaries the same in kind" if a.get("summaries_same_in_kind") else "summaries differ")
             data["analyses"].append({
-                "what": f"whole trigger analysis, N = {a.get('n')}, group work {a['work']} ({same})",
+                "what": f"whole trigger analysis, N = {a.get('n')} ({a['1ranks'].get('replay_steps')} steps "
+                        f"replayed), group work {a['work']} ({same})",
                 "s": {1: a["1ranks"]["median_s"], 2: a["2ranks"]["median_s"]}, "when": a.get("when"),
                 "load_before": a.get("load_before"), "repeats": len(a["1ranks"]["walls_s"])})
     if p1 and p2:

@@ -232,8 +232,12 @@ class LoadingProtocol:
     stop_at_failure: bool = True
     record_interval: float = 0.05
     snapshot_interval: float = 100.0
-    pre_failure_interval: float = 0.5
-    pre_failure_snapshots: int = 8
+    # the states of the last 20 time units before the failure is confirmed, one per time unit: the
+    # trigger analysis replays from the last of them before its window (the fine series from 4
+    # before the failure, an onset up to the creep try's gap earlier, the confirmation up to 5
+    # after), instead of from the last periodic snapshot, up to snapshot_interval earlier
+    pre_failure_interval: float = 1.0
+    pre_failure_snapshots: int = 20
     record_events: bool = True
     failure: FailureCriterion = field(default_factory=FailureCriterion)
 
