@@ -42,8 +42,6 @@ FORMAT_VERSION = 1
 CONFIG_SECTIONS = ("scene", "preparation", "loading")
 TOP_KEYS = ("out", "ranks_per_run", "group_work", "solver", "ensemble") + CONFIG_SECTIONS
 ENSEMBLE_KEYS = ("n", "seeds", "ranks_per_run", "group_work") + CONFIG_SECTIONS
-#: the values of group_work (granfail.trigger.group.GROUP_WORK, spelled out to keep this module light)
-GROUP_WORK = ("probes", "solves")
 
 
 class StudyError(ValueError):
@@ -111,6 +109,7 @@ def _int(where: str, v, least: int) -> int:
 
 
 def _group_work(where: str, v) -> str:
+    from .trigger.group import GROUP_WORK
     if v not in GROUP_WORK:
         raise StudyError(f"{where}: expected one of {', '.join(repr(x) for x in GROUP_WORK)}, got {v!r}")
     return v
