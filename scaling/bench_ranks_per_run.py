@@ -185,9 +185,8 @@ def analysis_once(args) -> None:
             src = Path(args.run)
             src = src if src.suffix == ".h5" else src / "run.h5"
             shutil.copy(src, os.path.join(base, "run.h5"))
-            for name in ("summary.json",):  # the DEM's summary, whose trigger keys the analysis replaces
-                if (src.parent / name).exists():
-                    shutil.copy(src.parent / name, os.path.join(base, name))
+            if (src.parent / "summary.json").exists():  # the DEM's summary, whose trigger keys the analysis replaces
+                shutil.copy(src.parent / "summary.json", os.path.join(base, "summary.json"))
         base = world.bcast(base, root=0)
         world.Barrier()
         t0, c0 = time.perf_counter(), time.process_time()
@@ -253,6 +252,7 @@ def bench_analysis(args) -> None:
 
 
 def main(argv=None) -> int:
+    from granfail.trigger.group import GROUP_WORK
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="what", required=True)
     a = sub.add_parser("probe", help="one probe of a cached packing, on 1 rank or a group of mpirun's ranks")
@@ -262,7 +262,7 @@ def main(argv=None) -> int:
     a.add_argument("--repeat", type=int, default=3)
     a.add_argument("--batch", type=int, default=1,
                    help="probes of the state per repeat, as one batch (Table IV's four: --batch 4)")
-    a.add_argument("--work", default="solves", choices=("probes", "solves"),
+    a.add_argument("--work", default="solves", choices=GROUP_WORK,
                    help="what a group of ranks shares out (default solves: one probe on all ranks)")
     b = sub.add_parser("ensemble", help="granfail ensemble on 1 process and on mpirun -n 2")
     b.add_argument("--n", type=int, default=64)
@@ -275,7 +275,7 @@ def main(argv=None) -> int:
     c1 = sub.add_parser("analysis-once", help=argparse.SUPPRESS)
     for q in (c, c1):
         q.add_argument("--run", required=True, metavar="RUN", help="a finished run's folder or its run.h5")
-        q.add_argument("--work", default="probes", choices=("probes", "solves"),
+        q.add_argument("--work", default="probes", choices=GROUP_WORK,
                        help="what the group of two shares out (default probes)")
     c.add_argument("--repeat", type=int, default=3)
     for q in (a, b, c):
@@ -283,7 +283,7 @@ def main(argv=None) -> int:
         q.add_argument("--tag", default="", help="appended to the result's key (e.g. _yield for a run with "
                                                  "OMPI_MCA_mpi_yield_when_idle=1)")
     args = p.parse_args(argv)
-    if args.what in ("analysis", "analysis-once") and not (Path(args.run).exists()):
+    if args.what in ("analysis", "analysis-once") and not Path(args.run).exists():
         p.error(f"--run {args.run}: no such run")
     {"probe": bench_probe, "ensemble": bench_ensemble, "analysis": bench_analysis,
      "analysis-once": analysis_once}[args.what](args)

@@ -53,7 +53,7 @@ from .options import TriggerInterrupted, TriggerOptions
 from .localisation import Localisation, localise
 from .onset import OnsetCriterion, find_onset, failure_crossings, trigger_events
 from ..groups import mpi_comm
-from .group import ProbeGroup, collective
+from .group import ProbeGroup, collective, spectrum_flags
 from .probe import Probe, overlap_with, probe_state
 from .replay import Replay
 
@@ -293,7 +293,7 @@ class _Analysis:
         """The probes of independent states (one ``spectrum`` flag, or one per
         state): on a group that shares out whole probes, spread over its
         ranks (:meth:`.group.ProbeGroup.probe_many`), else one by one."""
-        flags = list(spectrum) if isinstance(spectrum, (list, tuple)) else [spectrum] * len(states)
+        flags = spectrum_flags(spectrum, len(states))
         if self.group is None or self.group.work != "probes":
             return [self.probe(s, spectrum=f) for s, f in zip(states, flags)]
         if self.interrupt is not None and self.interrupt():

@@ -50,13 +50,22 @@ from __future__ import annotations
 from ..groups import POLL, mpi_comm, receive, send_to_helpers
 from .probe import DENSE_LIMIT, Probe, probe_state, uses_solvers
 
-__all__ = ["ProbeGroup", "serve", "collective", "check_group_work", "GROUP_WORK", "TAG", "REPLY_TAG"]
+__all__ = ["ProbeGroup", "serve", "collective", "check_group_work", "spectrum_flags", "GROUP_WORK", "TAG",
+           "REPLY_TAG"]
 
 #: message tags of the probe requests and of a batch's answers
 TAG = 7201
 REPLY_TAG = 7202
 #: what the ranks of a group share out (module docstring)
 GROUP_WORK = ("probes", "solves")
+
+
+def spectrum_flags(spectrum, n: int) -> list:
+    """One spectrum flag per state of a batch of ``n``: ``spectrum`` is one flag for all, or one per state."""
+    flags = list(spectrum) if isinstance(spectrum, (list, tuple)) else [bool(spectrum)] * n
+    if len(flags) != n:
+        raise ValueError(f"{len(flags)} spectrum flags for {n} states")
+    return flags
 
 
 def check_group_work(work) -> str:
@@ -155,9 +164,7 @@ class ProbeGroup:
         one flag for all, or one per state. With ``"probes"`` rank r of R
         probes states r, r + R, ... alone (module docstring); with
         ``"solves"`` they are probed one after the other on the group."""
-        flags = list(spectrum) if isinstance(spectrum, (list, tuple)) else [bool(spectrum)] * len(states)
-        if len(flags) != len(states):
-            raise ValueError(f"{len(flags)} spectrum flags for {len(states)} states")
+        flags = spectrum_flags(spectrum, len(states))
         size = self.comm.Get_size()
         if self.work == "solves" or size == 1 or len(states) < 2:
             return [self.probe(s, params, protocol, t_start, spectrum=f, dense_limit=dense_limit)
