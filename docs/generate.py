@@ -148,22 +148,22 @@ TRIGGER_NOTES = {
     "total_duration": "the total fit ends this long after the trigger (or at the first decrease)",
     "best_window": "fine samples in the best fit (Sec. V G 1: 15)",
     "budget_points": "most probes per fit window for the Eq. 28 budget",
-    "dense_limit": "DOFs up to which a probe uses LAPACK instead of PETSc/SLEPc",
+    "lapack_max_dofs": "DOFs up to which a probe uses LAPACK instead of PETSc/SLEPc",
     "max_delay": "longest time from the last status change to the rise for that change to be the trigger",
     "staircase_window": "the staircase try: background over this many time units before the largest rise "
                         "(0: no such try)",
     "best_from": "the best fit is searched from this fraction of the total-fit window on",
-    "max_background_gap": "the creep try doubles the background gap up to this (0: no such try)",
+    "max_baseline_gap": "the creep try doubles the background gap up to this (0: no such try)",
     "burst_window": "the burst try: the creep try with the background over this many time units (0: none)",
 }
 ONSET_NOTES = {
-    "failure_factor": "E_kin over its background that counts as the failure crossing",
-    "background_window": "length of the window whose median E_kin is the background",
-    "background_gap": "the background window ends this long before the crossing",
+    "ke_factor": "E_kin over its background that counts as the failure crossing",
+    "baseline_window": "length of the window whose median E_kin is the background",
+    "baseline_gap": "the background window ends this long before the crossing",
     "background_factor": "walking back, the rise starts after the last sample below this times the background",
     "rise_rate": "then back over the samples whose log E_kin still rises faster than this per time unit",
-    "min_background_points": "fewest samples in a background window",
-    "max_background_gap": "the gap is doubled up to this when E_kin does not return to its background "
+    "min_baseline_points": "fewest samples in a background window",
+    "max_baseline_gap": "the gap is doubled up to this when E_kin does not return to its background "
                           "(0: never; the trigger analysis sets it for its creep try)",
     "lag": "the trigger is the last status change at or before the first rising sample plus this",
     "compound_window": "status changes within this before the trigger form one compound change (Sec. V D)",
@@ -328,7 +328,7 @@ PROBE_NOTES = {
     "n_dofs": "DOFs of k (rattlers out, walls in)", "n_rattlers": "rattlers removed",
     "n_contacts": "force-bearing contacts", "n_sliding": "sliding contacts",
     "sliding_fraction": "n_sliding / n_contacts", "H": "hyperstaticity count (Eqs. 12-14)",
-    "H_numeric": "H from the numerical solution space of Eq. 11 (up to the dense limit)",
+    "H_numeric": "H from the numerical solution space of Eq. 11 (up to `FORCE_RANK_LAPACK_MAX` DOFs or forces)",
     "vkv_over_vv": "v k v / v v of the DEM velocity", "vktotv_over_vv": "v k_tot v / v v",
     "vthkvth_over_vthvth": "v_th k v_th / v_th v_th", "vthktotvth_over_vthvth": "v_th k_tot v_th / v_th v_th",
     "k_micro": "k_micro (Eqs. 35-36)", "k_macro": "k_macro (Eq. 34)", "delta": "Delta (Eq. 18)",

@@ -49,7 +49,7 @@ def measure(n: int, repeat: int) -> dict:
 
 
 def main(argv=None) -> int:
-    from granfail.linalg import runtime as _petsc
+    from granfail.linalg import runtime
     from granfail.cli.grammar import ArgumentParser, int_list
     from granfail.io.jsonio import emit_json, write_json_atomic
     ap = ArgumentParser(prog="scaling/bench_probe_cost.py", description=__doc__.split("\n\n")[0])
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.repeat < 1:
         ap.error(f"--repeat {args.repeat}: expected at least 1")
-    _petsc.init()
+    runtime.init()
     doc = {"benchmark": "probe_cost", "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
            "load_before": list(os.getloadavg()), "host_cpus": os.cpu_count(),
            "rows": [measure(n, args.repeat) for n in args.n_list], "load_after": list(os.getloadavg()),

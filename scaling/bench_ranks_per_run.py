@@ -76,14 +76,14 @@ def _load() -> list:
 
 def bench_probe(args) -> None:
     from mpi4py import MPI
-    from granfail.linalg import runtime as _petsc
+    from granfail.linalg import runtime
     from granfail.study.packings import benchmark_packing
     from granfail.dem.protocols import LoadingProtocol
     from granfail.trigger.group import ProbeGroup, serve
     from granfail.trigger.probe import probe_state
     world = MPI.COMM_WORLD
     rank, size = world.Get_rank(), world.Get_size()
-    _petsc.init()  # on every rank: PETSc's start is collective
+    runtime.init()  # on every rank: PETSc's start is collective
     if rank != 0:
         serve(world)
         return
@@ -174,11 +174,11 @@ def analysis_once(args) -> None:
     """One trigger analysis of a copy of ``--run`` on this process, or on a
     group of every rank of mpirun; rank 0 prints one JSON line to stdout."""
     from mpi4py import MPI
-    from granfail.linalg import runtime as _petsc
+    from granfail.linalg import runtime
     from granfail.api import trigger_run
     world = MPI.COMM_WORLD
     rank, size = world.Get_rank(), world.Get_size()
-    _petsc.init()
+    runtime.init()
     base = tempfile.mkdtemp(prefix="bench_analysis_") if rank == 0 else None
     try:
         if rank == 0:

@@ -101,9 +101,9 @@ def one_lu(A, reps):
     """Median time of a MUMPS LU of A (ICNTL(24) = 1: null pivots allowed; ICNTL(7) the ordering of the
     methods, granfail.linalg.blocks.MUMPS_ORDERING), its factor entries
     (INFOG(29)), MUMPS's memory (INFOG(22), MB, all ranks) and null-pivot count (INFOG(28))."""
-    from granfail.linalg import runtime as _petsc
+    from granfail.linalg import runtime
     from granfail.linalg.blocks import mumps_setup
-    PETSc = _petsc.PETSc
+    PETSc = runtime.PETSc
     times, info = [], {}
     for _ in range(reps):
         ksp = PETSc.KSP().create(A.getComm())
@@ -341,17 +341,17 @@ def main(argv=None) -> int:
     if a.chart_only:
         draw(json.loads(Path(a.json).read_text())["cases"], Path(a.chart))
         return 0
-    from granfail.linalg import runtime as _petsc
+    from granfail.linalg import runtime
     try:
-        _petsc.init(["bench_svd"] + petsc)
+        runtime.init(["bench_svd"] + petsc)
     except ValueError as e:
         print(f"scaling/bench_svd.py: error: {e}", file=sys.stderr)
         return 2
-    doc = sweep(a, _petsc)
+    doc = sweep(a, runtime)
     if doc is None:
         return 0
-    unused = [n for n in _petsc.PETSc.Options().getAll()
-              if n.startswith(_petsc.PROJECT_PREFIX) and _petsc.option_used(n) is False]
+    unused = [n for n in runtime.PETSc.Options().getAll()
+              if n.startswith(runtime.PROJECT_PREFIX) and runtime.option_used(n) is False]
     if unused:
         print("scaling/bench_svd.py: error: option(s) " + ", ".join("-" + n for n in unused)
               + " were not used by any solver", file=sys.stderr)
@@ -359,7 +359,7 @@ def main(argv=None) -> int:
     return 0 if not doc.get("compare_failures") else 1
 
 
-def sweep(a, _petsc):
+def sweep(a, runtime):
     from granfail.dem.contacts import contact_network
     from granfail.io.jsonio import emit_json, json_default
     from granfail.study.packings import benchmark_packing
@@ -367,7 +367,7 @@ def sweep(a, _petsc):
     from granfail.spectrum import DEFAULT_METHOD, NULL_RTOL, SpectrumError, sigma_max_estimate
     from granfail.mechanics.stiffness import assemble
 
-    PETSc = _petsc.PETSc
+    PETSc = runtime.PETSc
     comm = PETSc.COMM_WORLD
     ranks, rank = comm.getSize(), comm.getRank()
     out = sys.stderr if a.json == "-" else sys.stdout
@@ -474,7 +474,7 @@ def sweep(a, _petsc):
            "petsc": ".".join(map(str, PETSc.Sys.getVersion())), "host_cpus": os.cpu_count(),
            "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"), "blas_coretype": os.environ.get("OPENBLAS_CORETYPE"),
            "petsc_options": {k: v for k, v in PETSc.Options().getAll().items()
-                             if k.startswith(_petsc.PROJECT_PREFIX)}, "cases": cases}
+                             if k.startswith(runtime.PROJECT_PREFIX)}, "cases": cases}
     if a.append and a.json and a.json != "-" and os.path.exists(a.json):
         new = {(c["n"], c["kind"]) for c in cases}
         old = [c for c in json.loads(Path(a.json).read_text())["cases"] if (c["n"], c["kind"]) not in new]

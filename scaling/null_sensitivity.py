@@ -51,19 +51,17 @@ per state and variant the smallest singular value above the default threshold
 from __future__ import annotations
 
 import argparse
-import ctypes
 import dataclasses
-import datetime
 import glob
 import json
 import os
-import platform
-import socket
-import subprocess
 import sys
 import time
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from provenance import environment  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
@@ -137,59 +135,6 @@ def flip_slide_coupling(ks_dense: np.ndarray, n_pairs: int) -> np.ndarray:
     a = np.arange(n_pairs)
     out[2 * a + 1, 2 * a] *= -1.0
     return out
-
-
-# ---------------------------------------------------------------- environment
-def _git(*args) -> str | None:
-    try:
-        return subprocess.run(["git", "-C", REPO, *args], capture_output=True, text=True, timeout=30).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def blas_info() -> dict:
-    """The OpenBLAS that numpy's LAPACK calls and its kernel (openblas_get_corename)."""
-    np.linalg.svd(np.eye(3))
-    libs = set()
-    try:
-        with open("/proc/self/maps") as fh:
-            for line in fh:
-                p = line.split()[-1]
-                if "openblas" in os.path.basename(p).lower() and ".so" in p:
-                    libs.add(p)
-    except OSError:
-        pass
-    info = {"libraries": sorted(libs), "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
-            "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"), "numpy": np.__version__}
-    for p in sorted(libs):
-        try:
-            lib = ctypes.CDLL(p)
-            f = lib.openblas_get_corename
-            f.restype = ctypes.c_char_p
-            g = lib.openblas_get_config
-            g.restype = ctypes.c_char_p
-            info["kernel"] = f().decode()
-            info["config"] = g().decode()
-            break
-        except (OSError, AttributeError):
-            continue
-    return info
-
-
-def environment(argv) -> dict:
-    cpu = None
-    try:
-        with open("/proc/cpuinfo") as fh:
-            cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), None)
-    except OSError:
-        pass
-    dirty = _git("status", "--porcelain", "--untracked-files=no")
-    return {"command": " ".join([sys.executable] + list(argv)), "cwd": os.getcwd(),
-            "git_commit": _git("rev-parse", "HEAD"),
-            "git_dirty_files": dirty.splitlines() if dirty else [],
-            "host": socket.gethostname(), "platform": platform.platform(), "cpu": cpu,
-            "python": platform.python_version(), "blas": blas_info(),
-            "date": datetime.datetime.now().isoformat(timespec="seconds")}
 
 
 # ---------------------------------------------------------------- the package (public names only)
@@ -382,7 +327,7 @@ def _read(path):
         return json.load(fh)
 
 
-def analyse_run(folder: str, fd_check: bool = True) -> dict:
+def analyze_run(folder: str, fd_check: bool = True) -> dict:
     summ = _read(os.path.join(folder, "summary.json"))
     trig = _read(os.path.join(folder, "trigger.json")) if os.path.exists(os.path.join(folder, "trigger.json")) else {}
     rec = {"folder": folder, "seed": summ.get("seed"), "n": summ.get("n"), "t_trigger": summ.get("t_trigger"),
@@ -623,7 +568,7 @@ def main(argv=None):
         runs = []
         seeds = sorted(d for d in glob.glob(os.path.join(folder, "seed-*")) if os.path.isdir(d))
         for k, d in enumerate(seeds):
-            r = analyse_run(d, fd_check=not a.no_fd)
+            r = analyze_run(d, fd_check=not a.no_fd)
             runs.append(r)
             if "skipped" in r:
                 print(f"  {d}: skipped ({r['skipped']})", flush=True)

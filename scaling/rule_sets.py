@@ -4,7 +4,7 @@
         --json scaling/results/rule_sets.json --md scaling/results/rule_sets.md
 
 Every run folder (``seed-*/`` with run.h5) of each ensemble is analysed again
-by :func:`granfail.trigger.analysis.analyse_run` with
+by :func:`granfail.trigger.analysis.analyze_run` with
 ``ClassifyCriterion(rule_set="paper")``; the project's mechanism is that of
 the same call with the default rules (so both come from the same code and
 probes; nothing is written into the run folders); ``paper_literal`` is the
@@ -28,7 +28,7 @@ import sys
 
 from granfail.study import paper_values as PV
 from granfail.study.tables import fisher_p
-from granfail.trigger.analysis import analyse_run
+from granfail.trigger.analysis import analyze_run
 from granfail.trigger.classify import ClassifyCriterion
 from granfail.trigger.options import TriggerOptions
 from provenance import provenance
@@ -46,7 +46,7 @@ def _runs(folder: str) -> list:
 
 
 def _classify(run: str, criterion: ClassifyCriterion) -> dict:
-    rep = analyse_run(run, TriggerOptions(rules=criterion))
+    rep = analyze_run(run, TriggerOptions(rules=criterion))
     return {"mechanism": rep.mechanism, "reason": rep.reason}
 
 

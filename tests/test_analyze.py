@@ -233,10 +233,10 @@ def test_snapshot_without_contacts_is_an_error(tmp_path, capsys):
 
 def test_too_large_for_dense(run64, capsys, monkeypatch, tmp_path):
     import granfail.mechanics.snapshot as an
-    monkeypatch.setattr(an, "DENSE_LIMIT", 100)
+    monkeypatch.setattr(an, "REFERENCE_LAPACK_MAX_DOFS", 100)
     export = tmp_path / "k.bin"
     err = _fail(capsys, run64, "--at", "25", "--dense", "--export", str(export))
-    assert "dense limit 100" in err and not export.exists()
+    assert "LAPACK reference's limit 100" in err and not export.exists()
 
 
 def test_unused_solver_option_is_an_error(run16, capsys, tmp_path):

@@ -6,7 +6,7 @@ import pytest
 
 from granfail import ParameterError, SceneParams
 from granfail.cli.main import main
-from granfail.params import ContactLaw, from_mapping
+from granfail.params import ContactLaw, scene_params_from_mapping
 from granfail.dem.protocols import LoadingProtocol
 
 
@@ -40,9 +40,9 @@ def test_time_step_above_stability_limit_is_refused():
 
 def test_unknown_configuration_keys_are_named():
     with pytest.raises(ParameterError, match="frobnicate"):
-        from_mapping({"n": 16, "frobnicate": 1})
+        scene_params_from_mapping({"n": 16, "frobnicate": 1})
     with pytest.raises(ParameterError, match="contact.kz"):
-        from_mapping({"contact": {"kz": 1}})
+        scene_params_from_mapping({"contact": {"kz": 1}})
 
 
 def test_loading_protocol_is_checked():

@@ -160,7 +160,7 @@ def test_config_defaults_is_an_editable_toml_of_every_key(capsys):
     assert main(["config", "--defaults"]) == 0
     text = capsys.readouterr().out
     data = tomllib.loads(text)
-    cfg = C.from_mapping(data, "defaults")
+    cfg = C.config_from_mapping(data, "defaults")
     params, prep, load = C.build(cfg)
     assert params == gf.SceneParams() and prep == gf.PreparationProtocol() and load == gf.LoadingProtocol()
     for section, keys in C.HELP.items():

@@ -10,9 +10,9 @@ but for what comes from the solves, and those agree with the one-rank
 analysis within the solvers' documented bounds. In the serial session: the
 checks of R before any work.
 
-The seeds are N = 16 packings of the paper study (jobs/paper_study.sh) that
+The seeds are N = 16 packings of the paper study (jobs/studies/paper.toml) that
 fail early with the default protocol (loading times about 226 and 285).
-``dense_limit = 0`` sends every probe of these 48-DOF matrices to
+``lapack_max_dofs = 0`` sends every probe of these 48-DOF matrices to
 PETSc/SLEPc, so that the spectra do run on the group; fewer budget, series
 and follow probes keep the analyses short (every ensemble uses the same
 options, so they must agree whatever the options are).
@@ -36,7 +36,7 @@ from granfail.cli.main import main
 from granfail.trigger.analysis import TriggerOptions
 
 SEEDS = [2001, 2013]
-OPTIONS = TriggerOptions(dense_limit=0, budget_points=1, series_interval=1.0, follow_interval=0.2)
+OPTIONS = TriggerOptions(lapack_max_dofs=0, budget_points=1, series_interval=1.0, follow_interval=0.2)
 VOLATILE = {"wall_time", "trigger_analysis_time"}
 # probe columns computed from the state and the replicated CSR matrices alone (bitwise the same on any ranks)
 EXACT = ("time", "step", "n_dofs", "n_rattlers", "n_contacts", "n_sliding", "sliding_fraction", "H", "ekin",
@@ -163,7 +163,7 @@ def test_a_group_sharing_out_the_solves_gives_the_report_and_summaries_of_one_ra
             assert b == a, seed
             ta = _read(os.path.join(E.seed_folder(os.path.join(base, "solves"), seed), "trigger.json"))
             tb = _read(os.path.join(E.seed_folder(os.path.join(base, "one"), seed), "trigger.json"))
-            # the spectra ran on the group (every probe with a matrix: dense_limit = 0), not on rank 0 alone
+            # the spectra ran on the group (every probe with a matrix: lapack_max_dofs = 0), not on rank 0 alone
             assert ta["solver_ranks"] == 2 and ta["group_probes"] >= 4, (ta["solver_ranks"], ta["group_probes"])
             assert ta["helper_probes"] == 0
             assert tb["solver_ranks"] == 1 and tb["group_probes"] == 0
@@ -266,7 +266,7 @@ def _check_pr_mode(run, a, b):
     assert la["mode"] == lb["mode"] and la["mode"] in ("v_th", "null_mode"), (la, lb)
     after, params, proto, t0 = _replayed(run, a["probes"]["after"])
     following, _, _, _ = _replayed(run, a["probes"]["table_during"])
-    ref = probe_state(after, params, proto, t0, spectrum=True)  # LAPACK: dense_limit is the default
+    ref = probe_state(after, params, proto, t0, spectrum=True)  # LAPACK: lapack_max_dofs is the default
     exact = localise(ref, after, following, a["trigger_mechanism"])
     sv = np.linalg.svd(_exact_k(after, params), compute_uv=False)
     smax, n = sv[0], after.n

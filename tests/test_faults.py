@@ -211,7 +211,7 @@ def test_a_file_that_is_not_a_run_is_refused_before_any_work(tmp_path, analysed,
 
     def no_work(*a, **k):
         raise AssertionError("the analysis started")
-    monkeypatch.setattr(api, "analyse_run", no_work)
+    monkeypatch.setattr(api, "analyze_run", no_work)
     with pytest.raises(gf.RunFileError, match="other.h5"):
         RunFile(str(other))
     with pytest.raises(gf.RunFileError, match="other.h5"):
@@ -232,7 +232,7 @@ def test_a_garbage_summary_is_refused_before_any_work(tmp_path, analysed, monkey
 
     def no_work(*a, **k):
         raise AssertionError("the analysis started")
-    monkeypatch.setattr(api, "analyse_run", no_work)
+    monkeypatch.setattr(api, "analyze_run", no_work)
     assert main([command, str(run), "--quiet", "--no-plot"]) == 2
     assert "summary.json" in _one_line(capsys.readouterr().err)
     assert _results(run) == before

@@ -7,8 +7,8 @@ import pathlib
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def _tool():
-    spec = importlib.util.spec_from_file_location("import_graph", ROOT / "tools" / "import_graph.py")
+def _tool(name: str = "import_graph"):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -37,3 +37,25 @@ def test_the_check_sees_an_import_that_runs_back_up_and_a_circle():
     assert any(line.startswith("circle:") for line in tool.problems(edges))
     # and it reads function-level imports from the source: the CLI's own ones are there
     assert any(fn for a, b, _, fn in tool.edges() if a.startswith("cli."))
+
+
+def test_scripts_use_public_names_only():
+    assert _tool("public_imports").problems() == []
+
+
+def test_a_private_import_in_a_script_is_found(tmp_path, monkeypatch):
+    """Negative control: a script importing a private module, an underscored name and a name left
+    out of ``__all__`` is reported once for each."""
+    tool = _tool("public_imports")
+    (tmp_path / "scaling").mkdir()
+    (tmp_path / "scaling" / "bad.py").write_text(
+        "from granfail.linalg import runtime\n"                    # public: a submodule
+        "from granfail._version import version\n"                  # private module
+        "from granfail.dem.scene import _unused\n"                 # underscored name
+        "from granfail.study.ensemble import json\n"               # not in __all__
+        "import granfail._version\n")
+    monkeypatch.setattr(tool, "ROOT", tmp_path)
+    found = tool.problems(("scaling",))
+    assert [f.split(": ", 1)[1] for f in found] == [
+        "from granfail._version import version", "from granfail.dem.scene import _unused",
+        "from granfail.study.ensemble import json", "import granfail._version"]

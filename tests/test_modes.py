@@ -110,7 +110,7 @@ def test_square_lattice_rotation_mechanism_is_rotational():
     assert np.all(spins[:, :-1] * spins[:, 1:] < 0) and np.all(spins[:-1, :] * spins[1:, :] < 0)
     # the count of Eqs. 12-14 misses it, the numerical solution space does not (convention C5, docs/method/conventions.md)
     h = hyperstaticity(net, dofs, law)
-    assert h["extra_mechanisms"] == 1
+    assert h.extra_mechanisms == 1
 
 
 def test_classification_is_by_subspace_not_by_vector():
@@ -348,13 +348,13 @@ def test_load_rate_sign_gives_quasistatic_equilibrium():
     net = contact_network(state)
     stf = assemble(net, law)
     m = stability_measures(stf, state, eps)
-    assert m["delta"] < 0.05, m["delta"]
+    assert m.delta < 0.05, m.delta
     v = velocity_vector(state, stf.dofs)
     f = load_rate_vector(stf.dofs, eps)
     assert np.linalg.norm(-f - stf.k_csr @ v) / np.linalg.norm(f) > 1.5
-    assert m["vkv_over_vv"] > 0 and m["k_macro"] > 0
+    assert m.vkv_over_vv > 0 and m.k_macro > 0
     # the geometric stiffness destabilises (Appendix B) and is small here
-    assert m["vkgeov"] < 0 and abs(m["vkgeov"]) < 1e-2 * m["vkv"]
+    assert m.vkgeov < 0 and abs(m.vkgeov) < 1e-2 * m.vkv
     stf.destroy()
 
 
@@ -388,23 +388,23 @@ def test_measures_of_a_state_moving_with_v_th():
     # Delta is the relative residual |f - k v| / |f| of v = v_th, which pinv_velocities reported (and
     # checked) for the same vector: equal up to the rounding of k v and of the two roundings of v
     round_kv = np.linalg.norm(dot_bound(kd, v) + 2 * EPS * (np.abs(kd) @ np.abs(v))) / fn
-    assert abs(m["delta"] - pv.residual) <= round_kv
+    assert abs(m.delta - pv.residual) <= round_kv
 
     def quad(K, x, y):
         """Rounding of x^T K y (two products): dot_bound twice, with the two roundings of v above."""
         return 2 * float(np.abs(x) @ dot_bound(K, y)) + 4 * EPS * float(np.abs(x) @ (np.abs(K) @ np.abs(y)))
-    assert abs(m["vkv_over_vv"] - m["vthkvth_over_vthvth"]) <= 2 * quad(kd, vth, vth) / (vth @ vth)
-    assert abs(m["vktotv_over_vv"] - vth @ kt @ vth / (vth @ vth)) <= 2 * quad(kt, vth, vth) / (vth @ vth)
+    assert abs(m.vkv_over_vv - m.vthkvth_over_vthvth) <= 2 * quad(kd, vth, vth) / (vth @ vth)
+    assert abs(m.vktotv_over_vv - vth @ kt @ vth / (vth @ vth)) <= 2 * quad(kt, vth, vth) / (vth @ vth)
     # norms and normalised products: n eps per norm, relative
-    assert m["k_micro"] == pytest.approx(fn / vn, rel=2 * n_dof * EPS)
+    assert m.k_micro == pytest.approx(fn / vn, rel=2 * n_dof * EPS)
     nf, nv = f / fn, vth / vn
-    assert abs(m["k_micro_nkn"] - nf @ kd @ nv) <= 2 * quad(kd, nf, nv) + 4 * n_dof * EPS * abs(nf @ kd @ nv)
-    assert m["null_overlaps"][0] == pytest.approx(1.0, abs=2 * n_dof * EPS)
-    assert m["null_overlaps"][1] <= 2 * n_dof * EPS      # other is vth's complement (one projection)
-    assert m["null_fraction"] == pytest.approx(1.0, abs=2 * n_dof * EPS)
+    assert abs(m.k_micro_nkn - nf @ kd @ nv) <= 2 * quad(kd, nf, nv) + 4 * n_dof * EPS * abs(nf @ kd @ nv)
+    assert m.null_overlaps[0] == pytest.approx(1.0, abs=2 * n_dof * EPS)
+    assert m.null_overlaps[1] <= 2 * n_dof * EPS      # other is vth's complement (one projection)
+    assert m.null_fraction == pytest.approx(1.0, abs=2 * n_dof * EPS)
     lx, ly = s.box_lengths()
     eps_dot = (s.wall_vel[TOP] - s.wall_vel[BOTTOM]) / ly - (s.wall_vel[RIGHT] - s.wall_vel[LEFT]) / lx
-    assert m["k_macro"] == pytest.approx(-(eps / lx) / eps_dot, rel=16 * EPS)   # the same few operations
+    assert m.k_macro == pytest.approx(-(eps / lx) / eps_dot, rel=16 * EPS)   # the same few operations
     stf.destroy()
 
 

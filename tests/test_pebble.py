@@ -31,7 +31,6 @@ from granfail.mechanics.pebble import (
     PebbleGame,
     bars_from_status,
     count_mechanisms,
-    prune_rattlers,
 )
 
 OPEN, STICKING, FRICTIONLESS = contacts.OPEN, contacts.STICKING, contacts.FRICTIONLESS
@@ -418,8 +417,6 @@ def test_remove_rattlers_matches_dof_map():
     for name, state in _states(64, 0)[:6]:
         net = gf.contact_network(state)
         bars = bars_from_status(net.status)
-        mask = prune_rattlers(net.n, np.stack([net.i, net.j], axis=1), bars, net.wall_grain)
-        assert np.array_equal(mask, contacts.find_rattlers(net.n, net.i, net.j, net.wall_grain))
         dofs = stiffness.dof_map(net)
         direct = count_mechanisms(net.n, np.stack([net.i, net.j], axis=1), bars, net.wall_grain, net.wall_id,
                                   remove_rattlers=True)

@@ -287,8 +287,8 @@ def test_petsc_mats_hold_the_csr_and_k_tot_is_the_sum():
     dense_tot = stf.k_tot.convert("dense").getDenseArray()
     assert np.allclose(dense_tot, (k + kg).toarray(), rtol=0, atol=1e-13 * np.abs(k).max())
     c = stf.counts()
-    assert c["dofs"] == stf.dofs.size == stf.k.getSize()[0]
-    assert c["nnz"] == k.nnz and c["rattlers"] == stf.dofs.n_rattlers
+    assert c.dofs == stf.dofs.size == stf.k.getSize()[0]
+    assert c.nnz == k.nnz and c.rattlers == stf.dofs.n_rattlers
     stf.destroy()
 
 
@@ -309,10 +309,10 @@ def test_hyperstaticity_count_equals_numeric_on_dem_packings(n, seed):
     net = contact_network(state)
     dofs = dof_map(net)
     h = hyperstaticity(net, dofs, params.contact)
-    assert h["E_c"] == 2 * h["M"] - h["M_s"]
-    assert h["E_p"] == 3 * (dofs.n_grains + dofs.walls.size)
-    assert h["H"] == h["E_c"] - h["E_p"] + h["S"]
-    assert h["H_numeric"] == h["H"], h
+    assert h.E_c == 2 * h.M - h.M_s
+    assert h.E_p == 3 * (dofs.n_grains + dofs.walls.size)
+    assert h.H == h.E_c - h.E_p + h.S
+    assert h.H_numeric == h.H, h
 
 
 def test_hyperstaticity_sees_a_frictionless_grain_as_an_extra_mechanism():
@@ -328,7 +328,7 @@ def test_hyperstaticity_sees_a_frictionless_grain_as_an_extra_mechanism():
     net = contact_network(state)
     dofs = dof_map(net)
     h = hyperstaticity(net, dofs, params.contact)
-    assert h["extra_mechanisms"] == 1, h
+    assert h.extra_mechanisms == 1, h
     # the equilibrium matrix: independent columns per status
     a = equilibrium_matrix(net, dofs, params.contact.mu)
-    assert a.shape == (dofs.size, h["E_c"])
+    assert a.shape == (dofs.size, h.E_c)

@@ -182,7 +182,7 @@ def test_the_paper_study_file(name, first, count):
     st = S.read_study(os.path.join(ROOT, "jobs", "studies", f"{name}.toml"))
     assert [e.n for e in st.ensembles] == [16, 32, 64]
     assert [e.seeds[0] for e in st.ensembles] == first and [len(e.seeds) for e in st.ensembles] == count
-    assert st.out == os.path.join(ROOT, "runs", "paper")  # jobs/paper_study.sh's folders
+    assert st.out == os.path.join(ROOT, "runs", "paper")  # the paper study's folders
     assert all(e.config().given == E.make_config(e.n).given for e in st.ensembles)
 
 

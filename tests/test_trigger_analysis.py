@@ -14,7 +14,7 @@ from granfail.params import SceneParams
 from granfail.dem.protocols import LoadingProtocol, PreparationProtocol
 from granfail.io.runfile import RunFile
 from granfail.io.config import loading_protocol_from_dict
-from granfail.trigger.analysis import SUMMARY_KEYS, TriggerOptions, analyse_run, change_kind
+from granfail.trigger.analysis import SUMMARY_KEYS, TriggerOptions, analyze_run, change_kind
 from granfail.trigger.budget import contributions
 from granfail.trigger.classify import ClassifyCriterion, LaterChange, classify
 from granfail.trigger.energy import GrowthFit
@@ -96,13 +96,13 @@ def test_budget_closes(failed_run):
     c = o.trigger.energy.get("total_fit")
     if c is None:
         pytest.skip(f"no total fit for this run: {o.trigger.fits}")
-    assert 50 < c["sum"] < 150
-    assert math.isfinite(c["beta_theory"]) and 0.5 < c["beta_theory"] / c["beta_observed"] < 1.5
+    assert 50 < c.sum < 150
+    assert math.isfinite(c.beta_theory) and 0.5 < c.beta_theory / c.beta_observed < 1.5
 
 
 def test_analysis_is_deterministic(failed_run):
     out, o = failed_run
-    again = analyse_run(out)
+    again = analyze_run(out)
     a, b = again.summary(), o.trigger.summary()
     a.pop("trigger_analysis_time"), b.pop("trigger_analysis_time")
     assert a == b
@@ -345,7 +345,7 @@ def _first_pre_failure(out):
 
 
 def test_probe_sparse_path_agrees_with_lapack(failed_run):
-    """The PETSc/SLEPc path of a probe (forced with dense_limit=0) against
+    """The PETSc/SLEPc path of a probe (forced with lapack_max_dofs=0) against
     LAPACK on the same state: the same null-mode counts, the same quadratic
     forms of the DEM velocity (same k), and v_th forms within the bound of
     the pseudoinverse's residual check: |k v - P f| <= 1e-8 |f| gives a
@@ -357,7 +357,7 @@ def test_probe_sparse_path_agrees_with_lapack(failed_run):
     out, o = failed_run
     state, t0, params, proto = _first_pre_failure(out)
     dense = probe_state(state, params, proto, t0, spectrum=True)
-    sparse = probe_state(state, params, proto, t0, spectrum=True, dense_limit=0)
+    sparse = probe_state(state, params, proto, t0, spectrum=True, lapack_max_dofs=0)
     assert (dense.null_total, dense.null_nontrivial) == (sparse.null_total, sparse.null_nontrivial)
     for k in ("vkv_over_vv", "vktotv_over_vv", "imbalance", "load", "vkv", "geometric", "H"):
         assert getattr(sparse, k) == pytest.approx(getattr(dense, k), rel=1e-12, abs=1e-300), k
@@ -381,13 +381,13 @@ def test_a_probe_of_the_motion_alone_solves_for_the_null_spaces_only(failed_run,
     from granfail.dem.contacts import contact_network
     out, o = failed_run
     state, t0, params, proto = _first_pre_failure(out)
-    full = probe_state(state, params, proto, t0, spectrum=True, dense_limit=0)
+    full = probe_state(state, params, proto, t0, spectrum=True, lapack_max_dofs=0)
 
     def refuse(*a, **kw):
         raise AssertionError("smallest_singular_triplets called by a probe without the spectrum")
 
     monkeypatch.setattr(spectrum, "smallest_singular_triplets", refuse)
-    plain = probe_state(state, params, proto, t0, spectrum=False, dense_limit=0)
+    plain = probe_state(state, params, proto, t0, spectrum=False, lapack_max_dofs=0)
     assert plain.null_total is None and plain.nontrivial_full is None
     for k in ("vkv_over_vv", "vktotv_over_vv", "imbalance", "load", "vkv", "geometric", "H"):
         assert getattr(plain, k) == pytest.approx(getattr(full, k), rel=1e-12, abs=1e-300), k

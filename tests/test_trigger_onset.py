@@ -114,10 +114,10 @@ def test_no_failure():
     assert 10 < o.rise_factor < 40
     tr = trigger_events(o, [29.0, 30.0])
     assert tr.status == "no-onset" and tr.index == -1 and tr.compound == ()
-    # failure_factor is a threshold of the criterion too
+    # ke_factor is a threshold of the criterion too
     t, e = failure_series()
     assert find_onset(t, e).ok
-    assert find_onset(t, e, dataclasses.replace(C, failure_factor=1e9)).status == "no-failure"
+    assert find_onset(t, e, dataclasses.replace(C, ke_factor=1e9)).status == "no-failure"
 
 
 def test_slow_rise_never_returns_to_background_within_the_gap():
@@ -125,29 +125,29 @@ def test_slow_rise_never_returns_to_background_within_the_gap():
     t, e = failure_series(beta=1.0, rise=8.0, t_end=45.0)
     o = find_onset(t, e)   # by default the gap is not widened
     assert o.status == "no-return" and math.isnan(o.t_onset) and not math.isnan(o.t_failure)
-    for crit, gap in ((dataclasses.replace(C, background_gap=6.0), 6.0),
-                      (dataclasses.replace(C, max_background_gap=16.0), 4.0)):
+    for crit, gap in ((dataclasses.replace(C, baseline_gap=6.0), 6.0),
+                      (dataclasses.replace(C, max_baseline_gap=16.0), 4.0)):
         # a gap of 6 given, or the default 2 doubled once (2 is too short, 4 is not)
         o = find_onset(t, e, crit)
         # the rise is slow (0.01 per sample against noise 0.1): the onset lies near t_cross
-        assert o.ok and o.criterion.background_gap == gap
+        assert o.ok and o.criterion.baseline_gap == gap
         assert T_ON - 0.1 <= o.t_onset <= o.t_cross <= T_ON + math.log(2) + 0.4
     # a rise longer than the widest gap (above 2x background for ln(50) / 0.5 ~ 7.8 units): no-return
     t, e = failure_series(beta=0.5, rise=20.0, t_end=60.0)
-    o = find_onset(t, e, dataclasses.replace(C, max_background_gap=4.0))
-    assert o.status == "no-return" and o.criterion.background_gap == 4.0
+    o = find_onset(t, e, dataclasses.replace(C, max_baseline_gap=4.0))
+    assert o.status == "no-return" and o.criterion.baseline_gap == 4.0
 
 
 def test_a_quick_rise_keeps_the_default_gap():
     t, e = failure_series()
-    o = find_onset(t, e, dataclasses.replace(C, max_background_gap=16.0))
-    assert o.ok and o.criterion.background_gap == C.background_gap
+    o = find_onset(t, e, dataclasses.replace(C, max_baseline_gap=16.0))
+    assert o.ok and o.criterion.baseline_gap == C.baseline_gap
 
 
-def test_max_background_gap_is_validated():
+def test_max_baseline_gap_is_validated():
     from granfail.params import ParameterError
-    with pytest.raises((ParameterError, ValueError), match="max_background_gap"):
-        OnsetCriterion(max_background_gap=-1.0)
+    with pytest.raises((ParameterError, ValueError), match="max_baseline_gap"):
+        OnsetCriterion(max_baseline_gap=-1.0)
 
 
 def test_rise_rate_and_failure_hint():
@@ -195,7 +195,7 @@ def test_result_types_and_validation():
     o = find_onset(t, e)
     assert isinstance(o, Onset) and o.criterion == C
     d = o.to_dict()
-    assert d["status"] == "ok" and d["criterion"]["failure_factor"] == 100.0
+    assert d["status"] == "ok" and d["criterion"]["ke_factor"] == 100.0
     with pytest.raises(dataclasses.FrozenInstanceError):
         o.t_onset = 0.0
     with pytest.raises(ValueError, match="background window"):
@@ -206,8 +206,8 @@ def test_result_types_and_validation():
         find_onset(t, -e)
     with pytest.raises(ValueError, match="shapes"):
         find_onset(t, e[:-1])
-    for bad in (dict(background_factor=0.5), dict(failure_factor=1.5), dict(lag=-1.0),
-                dict(background_window=0.0), dict(min_background_points=0)):
+    for bad in (dict(background_factor=0.5), dict(ke_factor=1.5), dict(lag=-1.0),
+                dict(baseline_window=0.0), dict(min_baseline_points=0)):
         with pytest.raises(ValueError):
             dataclasses.replace(C, **bad)
 
@@ -229,7 +229,7 @@ def _bursts_then_failure(quiet=5e-6, rate=0.8, plateau=300):
     return t, e
 
 
-def test_bursts_closer_than_the_background_window_are_tried_with_a_shorter_one():
+def test_bursts_closer_than_the_baseline_window_are_tried_with_a_shorter_one():
     """Every background window of 20 before the failure holds part of a burst or the replay's dense
     creep, so neither the default nor the creep try (the gap widened to 16) finds a failure 100
     times above it. The third try of the analysis (TriggerOptions.onset_tries: the same widening
@@ -241,13 +241,13 @@ def test_bursts_closer_than_the_background_window_are_tried_with_a_shorter_one()
     assert [name for name, _ in tries] == ["creep", "bursts"]
     assert find_onset(t, e, TriggerOptions().onset, t_failure=100.0).status == "no-failure"
     creep = find_onset(t, e, tries[0][1], t_failure=100.0)
-    assert not creep.ok and creep.criterion.background_gap == 16.0
+    assert not creep.ok and creep.criterion.baseline_gap == 16.0
     o = find_onset(t, e, tries[1][1], t_failure=100.0)
-    assert o.ok and o.background == 5e-6 and o.criterion.background_window == 5.0, o
+    assert o.ok and o.background == 5e-6 and o.criterion.baseline_window == 5.0, o
     assert 93.8 <= o.t_onset <= 93.9, o.t_onset
     # without the option the try is not made; a series that never fails stays "no-failure"
     assert [name for name, _ in TriggerOptions(burst_window=0.0).onset_tries()] == ["creep"]
-    assert TriggerOptions(max_background_gap=0.0).onset_tries() == []
+    assert TriggerOptions(max_baseline_gap=0.0).onset_tries() == []
     flat = np.where(t >= 93.0, 5e-6, e)
     assert find_onset(t, flat, tries[1][1], t_failure=100.0).status == "no-failure"
 
@@ -255,7 +255,7 @@ def test_bursts_closer_than_the_background_window_are_tried_with_a_shorter_one()
 def test_a_creep_that_raises_the_background_widens_the_gap():
     """The analysis joins the run's coarse series (every 0.05) to a replay 25 times denser from 4
     before failure. A creep above the quiet level there (10x, from 96 to 98) dominates the median
-    of the default window [78, 98]: no sample reaches 100 times it. With max_background_gap, the
+    of the default window [78, 98]: no sample reaches 100 times it. With max_baseline_gap, the
     gap is doubled as for a rise that does not come back, and the onset is found against the
     quiet level; without it, "no-failure" as before."""
     coarse = np.arange(0.0, 96.0, 0.05)
@@ -269,10 +269,24 @@ def test_a_creep_that_raises_the_background_widens_the_gap():
     assert np.median(e[window]) == 1e-5                      # 1000 of the 1400 samples are the creep's
     o = find_onset(t, e, t_failure=100.0)
     assert o.status == "no-failure" and o.background == 1e-5
-    o = find_onset(t, e, dataclasses.replace(C, max_background_gap=16.0), t_failure=100.0)
-    assert o.ok and o.background == 1e-6 and o.criterion.background_gap == 4.0
+    o = find_onset(t, e, dataclasses.replace(C, max_baseline_gap=16.0), t_failure=100.0)
+    assert o.ok and o.background == 1e-6 and o.criterion.baseline_gap == 4.0
     assert 98.9 <= o.t_onset <= 99.0 + 0.002
     # a series without a failure stays "no-failure" at every gap
     t2, e2 = failure_series(rise=0.2)
-    o = find_onset(t2, e2, dataclasses.replace(C, max_background_gap=16.0))
-    assert o.status == "no-failure" and o.criterion.background_gap == 16.0
+    o = find_onset(t2, e2, dataclasses.replace(C, max_baseline_gap=16.0))
+    assert o.status == "no-failure" and o.criterion.baseline_gap == 16.0
+
+
+def test_onset_criterion_shares_the_failure_criterion_names_and_defaults():
+    """The search after the run and the streaming detector define failure alike:
+    the same field names, factor and window, and twice the detector's gap (its
+    baseline is refreshed every gap, so its window ends one to two gaps back)."""
+    from granfail.dem.failure import FailureCriterion
+    det, post = FailureCriterion(), OnsetCriterion()
+    assert post.ke_factor == det.ke_factor
+    assert post.baseline_window == det.baseline_window
+    assert post.baseline_gap == 2 * det.baseline_gap
+    shared = ({f.name for f in dataclasses.fields(FailureCriterion)}
+              & {f.name for f in dataclasses.fields(OnsetCriterion)})
+    assert shared == {"ke_factor", "baseline_window", "baseline_gap"}

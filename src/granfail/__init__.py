@@ -23,7 +23,7 @@ from .io.checksums import RunFileError  # noqa: E402
 from .io.recording import RunWriter  # noqa: E402
 from .io.runfile import RunFile  # noqa: E402
 from .api import RunOutcome, Scene, TriggerOptions, TriggerReport, resume_run, run_to_folder, trigger_run  # noqa: E402
-from .trigger.analysis import analyse_run as analyse_trigger  # noqa: E402
+from .trigger.analysis import analyze_run as analyse_trigger  # noqa: E402
 
 __all__ = ["__version__", "TriggerOptions", "TriggerReport", "trigger_run", "analyse_trigger", "ContactLaw", "ParameterError", "SceneParams", "WallSpec", "State", "initial_state",
            "EventLog", "ContactNetwork", "contact_network", "FailureCriterion", "LoadingProtocol", "LoadResult",

@@ -6,7 +6,7 @@ import os
 import time
 from dataclasses import dataclass, field
 
-from .params import ParameterError, SceneParams, check_type, estimated_memory, from_mapping
+from .params import ParameterError, SceneParams, check_type, estimated_memory, scene_params_from_mapping
 from .dem.protocols import (Interrupted, LoadingProtocol, LoadInterrupted, LoadResult, PreparationProtocol,
                         PreparationReport, load, prepare)
 from .trigger.faults import AnalysisFailed
@@ -17,7 +17,7 @@ from .io.recording import RunLock, RunWriter, assemble_run
 from .io.runformat import segments_dir
 from .io.runfile import RunFile, read_summary, resolve_run_path, run_summary
 from .io.config import loading_protocol_from_dict
-from .trigger.analysis import TriggerOptions, TriggerReport, analyse_run
+from .trigger.analysis import TriggerOptions, TriggerReport, analyze_run
 from .trigger.group import collective
 
 __all__ = ["Scene", "RunOutcome", "run_to_folder", "resume_run", "trigger_run", "check_trigger_target",
@@ -69,7 +69,7 @@ def _finish(writer: RunWriter, run_path: str, t_wall: float) -> dict:
 
 def trigger_run(path: str, options: TriggerOptions | None = None, progress=None, comm=None,
                 interrupt=None, group_work: str = "probes") -> TriggerReport | None:
-    """The trigger analysis (:func:`granfail.trigger.analysis.analyse_run`) of
+    """The trigger analysis (:func:`granfail.trigger.analysis.analyze_run`) of
     the finished run at ``path`` (its folder or run.h5), written next to it
     once it has succeeded: the full report as trigger.json, then its summary
     keys merged into summary.json (each atomically).
@@ -92,7 +92,7 @@ def trigger_run(path: str, options: TriggerOptions | None = None, progress=None,
 
     The run itself stays usable: a later call redoes the analysis whole.
 
-    ``comm`` as for analyse_run: on a communicator of several ranks the call
+    ``comm`` as for analyze_run: on a communicator of several ranks the call
     is collective, its rank 0 alone reads and writes the files and returns
     the report, the other ranks make its probes (``group_work="probes"``,
     whole, each on one rank: the report of one rank) or join its solves
@@ -123,7 +123,7 @@ def _trigger_run(path, options, progress, comm, interrupt=None) -> TriggerReport
     run_path, folder, summary = check_trigger_target(path)
     options = TriggerOptions() if options is None else options
     try:
-        rep = analyse_run(run_path, options, progress=progress, comm=comm, interrupt=interrupt)
+        rep = analyze_run(run_path, options, progress=progress, comm=comm, interrupt=interrupt)
     except Interrupted:
         raise
     except Exception as e:  # whatever stopped it, an unfinished analysis is no result
@@ -267,7 +267,7 @@ class Scene:
             raise ParameterError("give either params or keyword parameters, not both")
         if params is not None:
             check_type("params", params, SceneParams)
-        self.params = params if params is not None else from_mapping(kw)
+        self.params = params if params is not None else scene_params_from_mapping(kw)
         self.state = None
         self.preparation: PreparationReport | None = None
         self.run_path: str | None = None
@@ -307,12 +307,12 @@ class Scene:
                 self.run_path = os.fspath(out)
 
     def trigger(self, options: TriggerOptions | None = None, progress=None) -> TriggerReport:
-        """The trigger analysis (:func:`granfail.trigger.analysis.analyse_run`)
+        """The trigger analysis (:func:`granfail.trigger.analysis.analyze_run`)
         of the run this scene wrote with ``load(out=...)``; nothing is written."""
         if self.run_path is None:
             raise ValueError("Scene.trigger needs a run file: load(out=PATH) first (the analysis replays "
                              "the failure window from the run's snapshots)")
-        return analyse_run(self.run_path, options or TriggerOptions(), progress=progress)
+        return analyze_run(self.run_path, options or TriggerOptions(), progress=progress)
 
 
 __all__ += ["LoadInterrupted"]

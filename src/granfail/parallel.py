@@ -84,7 +84,8 @@ def start_petsc(group) -> None:
     if "petsc4py.PETSc" in sys.modules:
         return
     import importlib
-    from .linalg import runtime as _petsc  # sets PETSC_DIR/SLEPC_DIR
+    from .linalg import runtime as _petsc
+    _petsc.locate()
     import petsc4py
     petsc4py.init(["granfail"], comm=group)
     importlib.import_module("petsc4py.PETSc")

@@ -23,7 +23,8 @@ __all__ = [
     "WallSpec",
     "SceneParams",
     "stable_time_step",
-    "from_mapping",
+    "contact_time",
+    "scene_params_from_mapping",
     "check_real",
     "check_int",
     "check_type",
@@ -311,7 +312,7 @@ def stable_time_step(p: SceneParams) -> float:
     return min(limits)
 
 
-def from_mapping(cfg: dict) -> SceneParams:
+def scene_params_from_mapping(cfg: dict) -> SceneParams:
     """Build :class:`SceneParams` from a flat or nested mapping (a TOML/JSON
     table). Unknown keys raise :class:`ParameterError` naming them."""
     cfg = dict(cfg)

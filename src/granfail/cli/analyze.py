@@ -27,7 +27,7 @@ from ..io.checksums import RunFileError
 from ..io.jsonio import JSONTargetError, check_json_target, emit_json
 from ..io.runfile import RunFile
 from ..mechanics.modes import PinvError
-from ..mechanics.snapshot import (DENSE_LIMIT, AnalyzeError, AnalyzeReport, ReportSource, analyze_snapshot, export_k,
+from ..mechanics.snapshot import (REFERENCE_LAPACK_MAX_DOFS, AnalyzeError, AnalyzeReport, ReportSource, analyze_snapshot, export_k,
                                   null_dim_warnings, select_snapshot, snapshot_loading_rate)
 from ..params import ParameterError
 from ..spectrum import SpectrumError
@@ -50,7 +50,7 @@ def register(subparsers) -> None:
                         "or 'trigger' for the snapshot just before the recorded failure")
     p.add_argument("--json", metavar="PATH|-", help="write the report as JSON to PATH ('-': stdout, instead of text)")
     p.add_argument("--dense", action="store_true",
-                   help=f"LAPACK (numpy) reference instead of SLEPc and the bordered MUMPS solve; at most {DENSE_LIMIT} DOFs")
+                   help=f"LAPACK (numpy) reference instead of SLEPc and the bordered MUMPS solve; at most {REFERENCE_LAPACK_MAX_DOFS} DOFs")
     p.add_argument("--export", metavar="FILE", help="write k in PETSc binary format to FILE")
     p.add_argument("--nsv", type=int, default=10, help="number of smallest singular triplets (default 10)")
     p.add_argument("--vectors", action="store_true", help="with --json: include the null-mode basis vectors")

@@ -13,7 +13,7 @@ from .kernel import wall_applied_force
 from ..params import SceneParams
 from .scene import BOTTOM, LEFT, RIGHT, TOP, State
 
-__all__ = ["SERIES", "Series", "observables", "deviatoric_strain", "rattlers"]
+__all__ = ["SERIES", "Series", "observables", "deviatoric_strain"]
 
 SERIES = {
     "time": "loading time t - t_start",
@@ -56,7 +56,8 @@ def observables(state: State, params: SceneParams, kp, t_start: float, ref_box) 
     fy = wall_applied_force(kp, TOP, state.time)
     closed = state.contact_status != OPEN
     wclosed = state.wall_contact_status != OPEN
-    ratt = rattlers(state)
+    ratt = find_rattlers(state.n, state.contact_i[closed], state.contact_j[closed],
+                         state.wall_contact_grain[wclosed])
     lx, ly = state.box_lengths()
     sx, sy, eps_d = deviatoric_strain(state, ref_box)
     return {

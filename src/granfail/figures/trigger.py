@@ -44,9 +44,9 @@ def plot_trigger(rep, path, dpi=130) -> str:
     if rep.second_change is not None:
         a1.axvline(rep.second_change.t - tt, color="m", ls="--", lw=1, label="second change")
     for name, colour in (("total_fit", "tab:green"), ("best_fit", "tab:orange")):
-        f = rep.fits.get(name, {})
-        if "beta" in f:
-            a1.axvspan(f["t_from"] - tt, f["t_to"] - tt, color=colour, alpha=0.15, label=f"{name} (beta {f['beta']:.3g})")
+        f = getattr(rep.fits, name)
+        if f is not None:
+            a1.axvspan(f.t_from - tt, f.t_to - tt, color=colour, alpha=0.15, label=f"{name} (beta {f.beta:.3g})")
     a1.set_xlabel("t - t_trigger")
     a1.set_ylabel("E_kin")
     a1.set_xlim(-1, 1.5)

@@ -25,7 +25,7 @@ from ..params import ContactLaw, ParameterError, SceneParams, WallSpec
 from ..dem.protocols import LoadingProtocol, PreparationProtocol
 
 __all__ = ["ConfigError", "Config", "read_config_file", "apply_override", "apply_overrides", "build", "defaults_table",
-           "defaults_toml", "loading_protocol_from_dict", "preparation_from_dict", "SECTIONS"]
+           "defaults_toml", "config_from_mapping", "loading_protocol_from_dict", "preparation_from_dict", "SECTIONS"]
 
 
 class ConfigError(ParameterError):
@@ -187,7 +187,7 @@ def _split_key(key: str) -> tuple[str, str]:
     return section, name
 
 
-def from_mapping(data, source: str) -> Config:
+def config_from_mapping(data, source: str) -> Config:
     """A :class:`Config` from a nested mapping (a parsed TOML/JSON file)."""
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: the top level must be a table with sections {', '.join(SECTIONS[:3])}")
@@ -231,7 +231,7 @@ def read_config_file(path: str) -> Config:
             data = tomllib.loads(raw.decode())
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
             raise ConfigError(f"--config {path}: not valid TOML ({e})") from None
-    return from_mapping(data, f"--config {path}")
+    return config_from_mapping(data, f"--config {path}")
 
 
 def apply_override(cfg: Config, item: str) -> str:

@@ -30,7 +30,7 @@ import numpy as np
 from .checksums import SEALED_SINCE, open_h5, read_attrs, read_meta, warn_unverified
 from ..dem.contacts import EventLog
 from ..dem.observables import SERIES
-from ..params import from_mapping, SceneParams
+from ..params import scene_params_from_mapping, SceneParams
 from ..dem.protocols import LoadCheckpoint
 from .checksums import RunFileError
 from .runformat import (FORMAT, block_digest, read_checkpoint, read_state, ring_files, segment_files,
@@ -206,7 +206,7 @@ class RunFile:
 
     @property
     def params(self) -> SceneParams:
-        return from_mapping(self.meta["scene"])
+        return scene_params_from_mapping(self.meta["scene"])
 
     @property
     def attrs(self) -> dict:

@@ -1,8 +1,8 @@
 """The one place where granfail imports petsc4py and slepc4py.
 
-Importing this module only sets ``PETSC_DIR``/``SLEPC_DIR`` (to the Debian
-installation when it exists and the variables are unset). PETSc itself is
-initialised on first use of :data:`PETSc` or :data:`SLEPc` (``from
+Importing this module changes nothing: :func:`locate` finds the bindings
+(in Debian's folders when they are not importable as installed) when PETSc
+starts. PETSc itself is initialised on first use of :data:`PETSc` or :data:`SLEPc` (``from
 granfail.linalg.runtime import PETSc``), or explicitly by :func:`init`, which the
 command line calls with its ``sys.argv``-style arguments so that options such
 as ``-granfail_svd_eps_monitor`` or ``-log_view`` reach the PETSc options
@@ -29,21 +29,48 @@ import warnings
 from types import MappingProxyType
 from typing import Any, Iterable, Mapping
 
-__all__ = ["PETSc", "SLEPc", "init", "initialized", "SolverOptions", "parse_petsc_args", "option_used",
+__all__ = ["PETSc", "SLEPc", "locate", "MIN_VERSION", "init", "initialized", "SolverOptions", "parse_petsc_args", "option_used",
            "unused_options", "environment_project_options", "PROJECT_PREFIX"]
 
+#: where Debian installs PETSc and SLEPc with their Python bindings (python3-petsc4py, python3-slepc4py)
 _DEBIAN_DIRS = {
     "PETSC_DIR": "/usr/lib/petscdir/petsc3.18/x86_64-linux-gnu-real",
     "SLEPC_DIR": "/usr/lib/slepcdir/slepc3.18/x86_64-linux-gnu-real",
 }
-for _var, _path in _DEBIAN_DIRS.items():
-    if os.path.isdir(_path):
-        os.environ.setdefault(_var, _path)
-    # Debian's petsc4py.pth/slepc4py.pth read these variables when the
-    # interpreter starts, which is too late for a setdefault made here
-    _site = os.path.join(os.environ.get(_var, ""), "lib", "python3", "dist-packages")
-    if os.environ.get(_var) and os.path.isdir(_site) and _site not in sys.path:
-        sys.path.append(_site)
+#: the oldest PETSc/SLEPc whose Python API the package is written against
+MIN_VERSION = (3, 18)
+
+
+def locate() -> None:
+    """Make petsc4py and slepc4py importable, and check their versions.
+
+    Debian's bindings live under ``$PETSC_DIR``/``$SLEPC_DIR`` (or the
+    Debian directories when the variables are unset), which its .pth files
+    add to ``sys.path`` only when the variable is set as the interpreter
+    starts. So a binding that is not importable as installed is looked up
+    there and its folder appended to ``sys.path``; the environment is never
+    changed. Raises ImportError with one line when a binding is missing,
+    older than :data:`MIN_VERSION`, or when the two differ in version.
+    """
+    import importlib.metadata
+    import importlib.util
+
+    for var, module in (("PETSC_DIR", "petsc4py"), ("SLEPC_DIR", "slepc4py")):
+        if importlib.util.find_spec(module) is not None:
+            continue
+        site = os.path.join(os.environ.get(var) or _DEBIAN_DIRS[var], "lib", "python3", "dist-packages")
+        if os.path.isdir(site) and site not in sys.path:
+            sys.path.append(site)
+        if importlib.util.find_spec(module) is None:
+            raise ImportError(f"{module} not found (install python3-{module}, or set {var})")
+    import petsc4py
+    import slepc4py
+
+    versions = [tuple(int(x) for x in m.__version__.split(".")[:2]) for m in (petsc4py, slepc4py)]
+    if min(versions) < MIN_VERSION or versions[0] != versions[1]:
+        raise ImportError(f"petsc4py {petsc4py.__version__} and slepc4py {slepc4py.__version__}: "
+                          f"need one version, at least {'.'.join(map(str, MIN_VERSION))}")
+
 
 #: every option the package reads lives under this prefix
 PROJECT_PREFIX = "granfail_"
@@ -96,6 +123,7 @@ def init(argv: Iterable[str] | None = None) -> None:
         argv = ["granfail"]
     options = argv[1:]
     parse_petsc_args(options)  # reject malformed input before PETSc sees it
+    locate()
     if not initialized() and "petsc4py.PETSc" in sys.modules:
         # someone imported petsc4py directly: it is running, adopt it
         _modules["PETSc"] = sys.modules["petsc4py.PETSc"]

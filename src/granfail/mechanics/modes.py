@@ -455,7 +455,7 @@ def _lsqr_petsc(A, f: np.ndarray, rtol: float, max_it: int, prefix: str):
 class StabilityMeasures(Record):
     """The stability measures of one snapshot (see :func:`stability_measures` for each).
 
-    A field is None (and absent from ``to_dict()``, the former dict) when
+    A field is None (and absent from ``to_dict()``) when
     its input is missing: the k_geo forms without k_geo, the forms of the
     directions n_f, n_v when v or f_ext_dot is zero, the v_th forms without
     v_th, the overlaps without nontrivial null modes.

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..reports import Record
 
-__all__ = ["analyze_snapshot", "AnalyzeError", "AnalyzeReport", "ReportSource", "DENSE_LIMIT", "SVD_PREFIXES",
+__all__ = ["analyze_snapshot", "AnalyzeError", "AnalyzeReport", "MatrixSpectrum", "PinvSolve", "ReportSource", "REFERENCE_LAPACK_MAX_DOFS", "SVD_PREFIXES",
            "select_snapshot", "snapshot_loading_rate", "export_k", "null_dim_warnings"]
 
 #: options prefix of the singular-triplet solve of each matrix: distinct, so that an option meant for
@@ -29,9 +29,9 @@ __all__ = ["analyze_snapshot", "AnalyzeError", "AnalyzeReport", "ReportSource", 
 #: neither is reported as unused
 SVD_PREFIXES = {"k": "granfail_svd_k_", "k_tot": "granfail_svd_ktot_"}
 
-#: largest number of DOFs --dense accepts (a dense SVD of 3000 x 3000 takes
-#: ~10 s and 70 MB per matrix; beyond it use the sparse path)
-DENSE_LIMIT = 3000
+#: largest number of DOFs the LAPACK reference (``--dense``) accepts: its dense
+#: SVDs cost O(n^3) time and 8 n^2 bytes per matrix; beyond it use the sparse path
+REFERENCE_LAPACK_MAX_DOFS = 3000
 
 
 class AnalyzeError(RuntimeError):
@@ -53,9 +53,44 @@ class ReportSource:
     ranks: int
 
 
+@dataclass(frozen=True)
+class MatrixSpectrum(Record):
+    """The smallest singular values of one matrix (k or k_tot), its null
+    dimension (values below ``null_rtol`` sigma_max) and the MUMPS check of
+    it, the classes of its null modes (Sec. V B), the solver and its
+    residual; ``null_modes`` (the vectors) only when asked for."""
+
+    _OPTIONAL: ClassVar[frozenset] = frozenset({"null_modes"})
+
+    sigma: list
+    sigma_max: float
+    null_rtol: float
+    null_dim: int
+    null_dim_mumps: int | None
+    null_dim_agrees: bool | None
+    null_classes: dict
+    solver: str
+    converged: bool
+    max_residual: float
+    relative_residual: float
+    wall_time: float
+    null_modes: dict | None = None
+
+
+@dataclass(frozen=True)
+class PinvSolve(Record):
+    """How v_th = k^+ f_ext_dot (Eq. 19) was solved, and its residual |k v_th - f|/|f|."""
+
+    method: str
+    iterations: int
+    residual: float
+    converged: bool
+    wall_time: float
+
+
 @dataclass(kw_only=True)
 class AnalyzeReport(Record):
-    """The report of ``granfail analyze``; ``to_dict()`` is its JSON (key for key the former dict).
+    """The report of ``granfail analyze``; ``to_dict()`` is its JSON.
 
     ``k`` and ``k_tot`` hold, per matrix, the smallest singular values, the
     null dimension and its classes (Sec. V B), the solver and its checks;
@@ -67,13 +102,13 @@ class AnalyzeReport(Record):
 
     n: int
     simulation_time: float
-    counts: dict
+    counts: Any                # granfail.mechanics.stiffness.StiffnessCounts
     sliding: int
     assembly_time: float
     hyperstaticity: Any        # granfail.mechanics.stiffness.Hyperstaticity (Eqs. 11-14)
-    k: dict
-    k_tot: dict
-    v_th: dict
+    k: MatrixSpectrum
+    k_tot: MatrixSpectrum
+    v_th: PinvSolve
     load_rate: float
     measures: Any              # granfail.mechanics.modes.StabilityMeasures
     wall_time: float
@@ -89,12 +124,6 @@ class AnalyzeReport(Record):
         if self.exported is not None:
             d["exported"] = self.exported
         return d
-
-
-
-
-
-
 
 
 def snapshot_loading_rate(rf, params, t_loading: float) -> tuple[float, float]:
@@ -153,9 +182,9 @@ def analyze_snapshot(state, params, eps_rate: float, comm=None, dense: bool = Fa
     except NoContactsError as e:
         raise AnalyzeError(str(e)) from None
     dofs = stf.dofs
-    if dense and dofs.size > DENSE_LIMIT:
+    if dense and dofs.size > REFERENCE_LAPACK_MAX_DOFS:
         stf.destroy()
-        raise AnalyzeError(f"--dense: the matrix has {dofs.size} DOFs, more than the dense limit {DENSE_LIMIT}; "
+        raise AnalyzeError(f"--dense: the matrix has {dofs.size} DOFs, more than the LAPACK reference's limit {REFERENCE_LAPACK_MAX_DOFS}; "
                            "drop --dense to use the sparse solvers")
     if dofs.walls.size < 4 or not (dofs.wall_slot[[2, 3]] >= 0).all():
         stf.destroy()
@@ -175,15 +204,12 @@ def analyze_snapshot(state, params, eps_rate: float, comm=None, dense: bool = Fa
             res = spectrum.smallest_singular_triplets(mat, nsv=nsv, comm=comm, options_prefix=SVD_PREFIXES[name])
         modes = classify_null_modes(res.right[:, :res.null_dim], net, dofs)
         spectra[name] = (res, modes)
-        entry = {"sigma": res.values.tolist(), "sigma_max": res.sigma_max, "null_rtol": res.null_rtol,
-                 "null_dim": res.null_dim, "null_dim_mumps": res.null_dim_mumps,
-                 "null_dim_agrees": res.null_dim_agrees, "null_classes": modes.counts,
-                 "solver": res.solver, "converged": res.converged, "max_residual": res.max_residual,
-                 "relative_residual": res.max_residual / res.sigma_max if res.sigma_max > 0 else 0.0,
-                 "wall_time": res.wall_time}
-        if vectors:
-            entry["null_modes"] = modes.to_dict(vectors=True)
-        report[name] = entry
+        report[name] = MatrixSpectrum(
+            sigma=res.values.tolist(), sigma_max=res.sigma_max, null_rtol=res.null_rtol,
+            null_dim=res.null_dim, null_dim_mumps=res.null_dim_mumps, null_dim_agrees=res.null_dim_agrees,
+            null_classes=modes.counts, solver=res.solver, converged=res.converged, max_residual=res.max_residual,
+            relative_residual=res.max_residual / res.sigma_max if res.sigma_max > 0 else 0.0,
+            wall_time=res.wall_time, null_modes=modes.to_dict(vectors=True) if vectors else None)
     res_k, modes_k = spectra["k"]
     fdot = load_rate_vector(dofs, eps_rate)
     Z = res_k.right[:, :res_k.null_dim]
@@ -192,20 +218,18 @@ def analyze_snapshot(state, params, eps_rate: float, comm=None, dense: bool = Fa
         kd = stf.k_csr.toarray()
         vth = np.linalg.pinv(kd, rcond=res_k.null_rtol) @ fdot
         r = np.linalg.norm(kd @ vth - fdot) / np.linalg.norm(fdot)
-        report["v_th"] = {"method": "numpy.linalg.pinv (LAPACK)", "iterations": 0, "residual": float(r),
-                          "converged": True, "wall_time": time.perf_counter() - t1}
+        report["v_th"] = PinvSolve(method="numpy.linalg.pinv (LAPACK)", iterations=0, residual=float(r),
+                                   converged=True, wall_time=time.perf_counter() - t1)
     else:
         Y = res_k.left[:, :res_k.null_dim] if res_k.left is not None else None
         pv = pinv_velocities(stf, fdot, null_vectors=Z, left_null_vectors=Y, comm=comm)
         vth = pv.v
-        report["v_th"] = {"method": pv.method, "iterations": pv.iterations, "residual": pv.residual,
-                          "converged": pv.converged, "wall_time": pv.wall_time}
+        report["v_th"] = PinvSolve(method=pv.method, iterations=pv.iterations, residual=pv.residual,
+                                   converged=pv.converged, wall_time=pv.wall_time)
     report["load_rate"] = eps_rate
     report["measures"] = stability_measures(stf, state, eps_rate, v_th=vth, nontrivial=modes_k.nontrivial)
     report["wall_time"] = time.perf_counter() - t0
     return AnalyzeReport(**report), stf
-
-
 
 
 def null_dim_warnings(rep: dict) -> list[str]:
@@ -226,12 +250,6 @@ def null_dim_warnings(rep: dict) -> list[str]:
     return out
 
 
-
-
-
-
-
-
 def export_k(stf, path: str, comm) -> None:
     """k in PETSc binary format, written under a temporary name and renamed."""
     from ..linalg import runtime as _petsc
@@ -247,7 +265,5 @@ def export_k(stf, path: str, comm) -> None:
         if os.path.exists(tmp + ".info"):
             os.replace(tmp + ".info", path + ".info")
     comm.tompi4py().Barrier()
-
-
 
 

@@ -73,12 +73,16 @@ from ..dem.contacts import SLIDING_NEG, SLIDING_POS, STICKING, ContactNetwork, f
 
 __all__ = ["DofMap", "dof_map", "configuration_matrix", "contact_stiffness_matrix", "assemble_coo",
            "Stiffness", "assemble", "hyperstaticity", "Hyperstaticity", "equilibrium_matrix", "row_ownership", "csr_to_petsc",
-           "NoContactsError", "HYPERSTATIC_RTOL"]
+           "NoContactsError", "StiffnessCounts", "HYPERSTATIC_RTOL", "FORCE_RANK_LAPACK_MAX"]
 
 #: Relative threshold (sigma < rtol * sigma_max) for the rank of the
 #: equilibrium matrix in :func:`hyperstaticity`. Its entries are O(1)
 #: (unit vectors and lever factors), so rounding errors are ~1e-15.
 HYPERSTATIC_RTOL = 1e-10
+
+#: Largest force matrix (DOFs or forces) whose numerical rank :func:`hyperstaticity`
+#: takes from a dense SVD; above it H is the count of Eq. 11 alone.
+FORCE_RANK_LAPACK_MAX = 6000
 
 _N_WALLS = 4
 _WALL_AXIS = np.array([0, 0, 1, 1])
@@ -366,7 +370,7 @@ def assemble_coo(net: ContactNetwork, law, dofs: DofMap | None = None,
 
 # ---------------------------------------------------------------- PETSc
 def _petsc():
-    from ..linalg import runtime as _petsc  # the one place that sets PETSC_DIR and starts PETSc
+    from ..linalg import runtime as _petsc  # the one place that finds and starts PETSc
     return _petsc.PETSc
 
 
@@ -438,16 +442,29 @@ class Stiffness:
     def k_tot_csr(self) -> sp.csr_matrix:
         return self.k_csr + self.k_geo_csr
 
-    def counts(self) -> dict:
-        return {"dofs": self.n_dofs, "nnz": self.nnz, "rattlers": self.n_rattlers,
-                "grains": self.dofs.n_grains, "walls": int(self.dofs.walls.shape[0]),
-                "contacts": self.dofs.n_contacts}
+    def counts(self) -> "StiffnessCounts":
+        return StiffnessCounts(dofs=self.n_dofs, nnz=self.nnz, rattlers=self.n_rattlers,
+                               grains=self.dofs.n_grains, walls=int(self.dofs.walls.shape[0]),
+                               contacts=self.dofs.n_contacts)
 
     def destroy(self) -> None:
         for m in (self.k, self.k_geo, self._k_tot):
             if m is not None:
                 m.destroy()
         self._k_tot = None
+
+
+@dataclass(frozen=True)
+class StiffnessCounts(Record):
+    """The sizes of an assembled k: its DOFs and nonzeros, the rattlers left
+    out, the grains, walls and contacts it is built on."""
+
+    dofs: int
+    nnz: int
+    rattlers: int
+    grains: int
+    walls: int
+    contacts: int
 
 
 def assemble(net: ContactNetwork, law, comm=None, geometric: bool = True,
@@ -500,7 +517,7 @@ class Hyperstaticity(Record):
     ``E_p = 3 (N~ + N_walls)``, ``S = 2 + 2 N_walls``, ``H = E_c - E_p + S``;
     ``H_numeric`` (the nullity of ``c B``), its ``rank`` and
     ``extra_mechanisms = H_numeric - H`` are None when the dense part was
-    skipped. ``h["H"]`` and ``to_dict()`` give the former dict view.
+    skipped. ``to_dict()`` is its JSON view.
     """
 
     M: int
@@ -515,7 +532,7 @@ class Hyperstaticity(Record):
 
 
 def hyperstaticity(net: ContactNetwork, dofs: DofMap | None = None, law=None,
-                   rtol: float = HYPERSTATIC_RTOL, max_dense: int = 6000) -> Hyperstaticity:
+                   rtol: float = HYPERSTATIC_RTOL, lapack_max: int = FORCE_RANK_LAPACK_MAX) -> Hyperstaticity:
     """Degree of hyperstaticity by counting (Eqs. 12-14) and numerically.
 
     Counts: ``M`` kept contacts (walls included), ``M_s`` sliding ones
@@ -530,7 +547,7 @@ def hyperstaticity(net: ContactNetwork, dofs: DofMap | None = None, law=None,
     from a dense SVD with rank threshold ``rtol * sigma_max``. The two
     differ by the mechanisms beyond the two translations (convention C5, docs/method/conventions.md):
     ``extra_mechanisms = H_numeric - H``. ``law`` supplies mu (default: the
-    paper's 0.25); above ``max_dense`` DOFs or forces the numerical part is
+    paper's 0.25); above ``lapack_max`` DOFs or forces the numerical part is
     skipped and reported as None. Returns a :class:`Hyperstaticity`.
     """
     if dofs is None:
@@ -545,7 +562,7 @@ def hyperstaticity(net: ContactNetwork, dofs: DofMap | None = None, law=None,
     s_triv = 2 + 2 * n_walls
     h = e_c - e_p + s_triv
     counted = Hyperstaticity(M=m_total, M_s=m_s, E_c=e_c, E_p=e_p, S=s_triv, H=h)
-    if max(dofs.size, e_c) > max_dense:
+    if max(dofs.size, e_c) > lapack_max:
         return counted
     mu = (ContactLaw() if law is None else law).mu
     a = equilibrium_matrix(net, dofs, mu)

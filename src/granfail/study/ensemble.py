@@ -63,7 +63,7 @@ import traceback
 from dataclasses import dataclass, field
 
 __all__ = ["parse_seeds", "format_seeds", "EnsembleError", "EnsembleConfig", "SeedResult", "EnsembleReport",
-           "make_config", "seed_folder", "seed_state", "run_ensemble", "check_ranks_per_run", "ENSEMBLE_FILE", "ERROR_FILE"]
+           "make_config", "seed_folder", "seed_state", "read_json", "run_ensemble", "check_ranks_per_run", "ENSEMBLE_FILE", "ERROR_FILE"]
 
 ENSEMBLE_FILE = "ensemble.json"
 ERROR_FILE = "error.json"
@@ -123,7 +123,7 @@ class EnsembleConfig:
     def build(self, seed: int):
         """(SceneParams, PreparationProtocol, LoadingProtocol) of one seed."""
         from ..io import config as C
-        cfg = C.from_mapping(_nest(self.given), "the ensemble configuration")
+        cfg = C.config_from_mapping(_nest(self.given), "the ensemble configuration")
         cfg.scene["seed"] = seed
         return C.build(cfg)
 

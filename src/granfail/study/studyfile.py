@@ -185,7 +185,7 @@ def _config(label: str, table: dict):
     from ..io import config as C
     body = {s: table[s] for s in CONFIG_SECTIONS if s in table}
     try:
-        cfg = C.from_mapping(body, label)
+        cfg = C.config_from_mapping(body, label)
     except C.ConfigError as e:
         text = str(e)
         raise StudyError(text if text.startswith(label + ":") else f"{label}: {text}") from None

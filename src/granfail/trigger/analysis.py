@@ -1,4 +1,4 @@
-"""The trigger analysis of one finished run: :func:`analyse_run` -> :class:`TriggerReport`.
+"""The trigger analysis of one finished run: :func:`analyze_run` -> :class:`TriggerReport`.
 
 Pipeline (Secs. IV-V; every threshold is a field of :class:`TriggerOptions`):
 
@@ -39,25 +39,25 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from ..mechanics.circuits import network_circuits
+from ..mechanics.circuits import CircuitCounts, network_circuits
 from ..io.config import loading_protocol_from_dict
 from ..dem.contacts import OPEN, STATUS_NAMES, STICKING, contact_network, find_rattlers, is_sliding
 from ..dem.protocols import loading_force
 from ..io.runfile import RunFile
 from ..mechanics.stiffness import hyperstaticity
-from .budget import contributions
+from .budget import Contributions, contributions
 from .classify import LaterChange, classify
-from .energy import best_fit, total_fit
+from .energy import BetaFits, best_fit, total_fit
 from .later import LaterSearch, later_changes
 from .options import TriggerInterrupted, TriggerOptions
 from .localisation import Localisation, localise
-from .onset import OnsetCriterion, find_onset, failure_crossings, trigger_events
+from .onset import Onset, OnsetCriterion, find_onset, failure_crossings, trigger_events
 from ..parallel import mpi_comm
 from .group import ProbeGroup, collective, spectrum_flags
 from .probe import Probe, overlap_with, probe_state
 from .replay import Replay
 
-__all__ = ["TriggerOptions", "TriggerInterrupted", "StatusChange", "TriggerReport", "analyse_run", "change_kind",
+__all__ = ["TriggerOptions", "TriggerInterrupted", "StatusChange", "TriggerReport", "analyze_run", "change_kind",
            "net_changes", "trigger_kind", "SUMMARY_KEYS"]
 
 
@@ -136,7 +136,7 @@ SUMMARY_KEYS = ("t_trigger", "R_trigger", "trigger_mechanism", "trigger_reason",
 
 @dataclass
 class TriggerReport:
-    """What :func:`analyse_run` finds (see the module docstring).
+    """What :func:`analyze_run` finds (see the module docstring).
 
     ``status`` is ``"ok"`` or why there is no trigger (``"no-failure"``,
     ``"no-onset: ..."``, ``"no-trigger: ..."``); the mechanism is then
@@ -152,21 +152,22 @@ class TriggerReport:
     t_trigger: float = math.nan
     R_trigger: float = math.nan
     t_failure: float = math.nan
-    onset: dict = field(default_factory=dict)
+    onset: Onset | None = None
     changes: list = field(default_factory=list)
     kind: str = ""
     second_change: StatusChange | None = None
     second_mechanism: str = ""
     beta_total_fit: float = math.nan
     beta_best_fit: float = math.nan
-    fits: dict = field(default_factory=dict)
-    energy: dict = field(default_factory=dict)
+    fits: BetaFits = field(default_factory=lambda: BetaFits())
+    energy: dict[str, Contributions | None] = field(default_factory=dict)   # per fit window: Table V's row
     H_initial: float = math.nan
     before: Probe | None = None
     after: Probe | None = None
-    table: dict = field(default_factory=dict)      # probes at t_trigger - offset / + offset
-    circuits: dict = field(default_factory=dict)
-    circuits_initial: dict = field(default_factory=dict)
+    table_before: Probe | None = None    # Table IV's probes at t_trigger - offset and + offset
+    table_during: Probe | None = None
+    circuits: CircuitCounts | None = None
+    circuits_initial: CircuitCounts | None = None
     max_overlap: float = math.nan
     localisation: Localisation | None = None
     later_search: LaterSearch = field(default_factory=LaterSearch)  # what the ambushed rule's search probed
@@ -185,7 +186,7 @@ class TriggerReport:
     @property
     def beta_theory(self) -> float:
         c = self.energy.get("total_fit")
-        return c["beta_theory"] if c else math.nan
+        return c.beta_theory if c else math.nan
 
     def summary(self) -> dict:
         """The keys of :data:`SUMMARY_KEYS` (JSON-ready; NaN becomes None)."""
@@ -197,7 +198,7 @@ class TriggerReport:
 
         def loops(p):
             return None if p is None or p.null_loops is None else int(p.null_loops)
-        before, after = self.table.get("before"), self.table.get("during")
+        before, after = self.table_before, self.table_during
         return {
             "t_trigger": num(self.t_trigger), "R_trigger": num(self.R_trigger),
             "trigger_mechanism": self.mechanism, "trigger_reason": self.reason,
@@ -208,7 +209,7 @@ class TriggerReport:
             "second_mechanism": self.second_mechanism or None,
             "beta_total_fit": num(self.beta_total_fit), "beta_best_fit": num(self.beta_best_fit),
             "beta_theory": num(self.beta_theory),
-            "energy_contributions": {k: (None if v is None else {kk: num(vv) for kk, vv in v.items()})
+            "energy_contributions": {k: (None if v is None else {kk: num(vv) for kk, vv in v.to_dict().items()})
                                      for k, v in self.energy.items()} or None,
             "H_initial": num(self.H_initial),
             "H_before": num(before.H if before else math.nan), "H_at": num(self.after.H if self.after else math.nan),
@@ -240,15 +241,19 @@ class TriggerReport:
              "max_overlap": self.max_overlap, "replay_steps": self.replay_steps,
              "solver_ranks": self.solver_ranks, "group_probes": self.group_probes,
              "group_ranks": self.group_ranks, "helper_probes": self.helper_probes,
-             "onset": self.onset, "fits": self.fits, "later_search": asdict(self.later_search),
+             "onset": {} if self.onset is None else {k: v for k, v in self.onset.to_dict().items()
+                                                     if k != "criterion"},
+             "fits": self.fits.to_dict(), "later_search": asdict(self.later_search),
              "changes": [asdict(c) for c in self.changes],
              "probes": {"before": probe(self.before), "after": probe(self.after),
-                        **{f"table_{k}": probe(v) for k, v in self.table.items()}},
-             "circuits_detail": self.circuits, "series": self.series, "budget": self.budget, "fine": self.fine}
+                        **({} if self.table_before is None and self.table_during is None else
+                           {"table_before": probe(self.table_before), "table_during": probe(self.table_during)})},
+             "circuits_detail": {} if self.circuits is None else self.circuits.to_dict(), "series": self.series, "budget": self.budget, "fine": self.fine}
         return d
 
 
-def _circuit_counts(c: dict) -> dict | None:
+def _circuit_counts(counts: CircuitCounts | None) -> dict | None:
+    c = {} if counts is None else counts.to_dict()
     return {k: v for k, v in c.items() if k in ("3", "4", "5", "6", "7", "8", "9", ">9", "even", "odd", "total")} or None
 
 
@@ -290,9 +295,9 @@ class _Analysis:
         self.probes_made += 1
         if self.group is not None:
             return self.group.probe(state, self.params, self.proto, self.t_start, spectrum=spectrum,
-                                    dense_limit=self.o.dense_limit)
+                                    lapack_max_dofs=self.o.lapack_max_dofs)
         return probe_state(state, self.params, self.proto, self.t_start, spectrum=spectrum,
-                           dense_limit=self.o.dense_limit, comm=self.comm)
+                           lapack_max_dofs=self.o.lapack_max_dofs, comm=self.comm)
 
     def probe_many(self, states: list, spectrum=False) -> list:
         """The probes of independent states (one ``spectrum`` flag, or one per
@@ -305,7 +310,7 @@ class _Analysis:
             raise TriggerInterrupted(f"trigger analysis interrupted after {self.probes_made} probe(s)")
         self.probes_made += len(states)
         return self.group.probe_many(states, self.params, self.proto, self.t_start, spectrum=flags,
-                                     dense_limit=self.o.dense_limit)
+                                     lapack_max_dofs=self.o.lapack_max_dofs)
 
     def change(self, ev, k) -> StatusChange:
         return StatusChange(i=int(ev.i[k]), j=int(ev.j[k]), old=STATUS_NAMES[int(ev.old[k])],
@@ -329,8 +334,8 @@ class _Analysis:
             win = (ser["time"] >= tf) & (ser["time"] <= tf + self.proto.failure.confirm_window)
             if np.any(win):
                 peak = float(ser["time"][win][np.argmax(ser["ekin"][win])])
-                crit = replace(o.onset, background_window=o.staircase_window,
-                               background_gap=min(o.onset.background_gap, 0.1 * o.staircase_window))
+                crit = replace(o.onset, baseline_window=o.staircase_window,
+                               baseline_gap=min(o.onset.baseline_gap, 0.1 * o.staircase_window))
                 o2, fs2 = self.onset_near(ser, peak, crit)
                 if o2.ok:
                     staircase = (f"staircase: failure confirmed at {tf:.6g} after bumps that keep E_kin above "
@@ -353,15 +358,15 @@ class _Analysis:
             o2, fs2 = self.onset_near(ser, tf, crit)
             if o2.ok:
                 staircase = (f"creep: E_kin above its background through the last "
-                             f"{o2.criterion.background_gap / 2:g} before failure, onset with a gap of "
-                             f"{o2.criterion.background_gap:g}"
-                             + (f" against the median of the {crit.background_window:g} before it (bursts "
+                             f"{o2.criterion.baseline_gap / 2:g} before failure, onset with a gap of "
+                             f"{o2.criterion.baseline_gap:g}"
+                             + (f" against the median of the {crit.baseline_window:g} before it (bursts "
                                 "closer together than the background window)" if name == "bursts" else "")
                              + "; ")
                 onset, fs = o2, fs2
                 break
         rep = TriggerReport(status="ok", t_failure=tf, fine={"t": fs.time, "ekin": fs.ekin}, reason=staircase)
-        rep.onset = {k: v for k, v in onset.to_dict().items() if k != "criterion"}
+        rep.onset = onset
         rp = self.replay
         ev = rf.events
         te = ev.time - self.t_start
@@ -399,7 +404,7 @@ class _Analysis:
         probes = self.probe_many([before_state, after_state, s_m, s_p] + following,
                                  spectrum=[True] * 4 + [False] * len(following))
         rep.before, rep.after = probes[0], probes[1]
-        rep.table = {"before": probes[2], "during": probes[3]}
+        rep.table_before, rep.table_during = probes[2], probes[3]
         rep.state_during = s_p
         during, overlaps = probes[4:], [overlap_with(rep.after, s) for s in following]
         self.fit(rep)
@@ -407,7 +412,7 @@ class _Analysis:
                      criterion=o.rules)
         if m.mechanism == "unclassified" and m.stable_after:
             # the rise goes on past the 100x crossing: look for the second change up to its end
-            fit_end = rep.fits.get("total_fit", {}).get("t_to", onset.t_failure)
+            fit_end = onset.t_failure if rep.fits.total_fit is None else rep.fits.total_fit.t_to
             later = self.later_changes(ev, te, comp, tt, max(onset.t_failure, fit_end), rep.after, rep.later_search)
             m = classify(rep.before, rep.after, during, overlaps, later, exponential_rate=rep.beta_total_fit,
                          criterion=o.rules)
@@ -424,11 +429,12 @@ class _Analysis:
         rep.series = _probe_series(self.probe_many(rp.states_at([rp.step_of(x) for x in grid])), tt)
         rep.state_before = before_state
         net = contact_network(before_state)
-        rep.circuits = network_circuits(net, rattlers=_rattlers(net)).to_dict()
+        rep.circuits = network_circuits(net, rattlers=find_rattlers(net.n, net.i, net.j, net.wall_grain))
         start = rf.snapshot(rf.first_snapshot().name)
         net0 = contact_network(start)
-        rep.H_initial = float(hyperstaticity(net0, law=self.params.contact, max_dense=0).H)
-        rep.circuits_initial = network_circuits(net0, rattlers=_rattlers(net0)).to_dict()
+        rep.H_initial = float(hyperstaticity(net0, law=self.params.contact, lapack_max=0).H)
+        rep.circuits_initial = network_circuits(net0, rattlers=find_rattlers(net0.n, net0.i, net0.j,
+                                                                             net0.wall_grain))
         rep.replay_steps = rp.steps_advanced
         return rep
 
@@ -457,9 +463,9 @@ class _Analysis:
         c = self.o.onset
         t, e = ser["time"], ser["ekin"]
         for k in failure_crossings(t, e, c):
-            if not (tf - 2 * c.background_window <= t[k] < tf):
+            if not (tf - 2 * c.baseline_window <= t[k] < tf):
                 continue
-            sel = (t >= t[k] - c.background_gap - c.background_window) & (t <= t[k] - c.background_gap)
+            sel = (t >= t[k] - c.baseline_gap - c.baseline_window) & (t <= t[k] - c.baseline_gap)
             bg = float(np.median(e[sel]))
             if np.min(e[(t >= t[k]) & (t <= tf)]) > c.background_factor * bg:
                 return float(t[k])
@@ -520,46 +526,38 @@ class _Analysis:
         ft, fe = self.t, self.e  # coarse before the replayed window, fine in it
         try:
             g = total_fit(ft, fe, rep.t_trigger, o.total_start_factor, o.total_duration)
-            rep.fits["total_fit"] = asdict(g)
         except ValueError as err:
-            rep.fits["total_fit"] = {"error": str(err)}
-            rep.fits["best_fit"] = {"error": f"no total-fit window ({err})"}
+            rep.fits = BetaFits(total_error=str(err), best_error=f"no total-fit window ({err})")
         else:
             lo = g.t_from + o.best_from * (g.t_to - g.t_from)
             region = (lo, g.t_to) if np.count_nonzero((ft >= lo) & (ft <= g.t_to)) >= o.best_window \
                 else (g.t_from, g.t_to)
             try:
-                rep.fits["best_fit"] = asdict(best_fit(ft, fe, window=o.best_window, region=region))
+                rep.fits = BetaFits(total_fit=g, best_fit=best_fit(ft, fe, window=o.best_window, region=region))
             except ValueError as err:
-                rep.fits["best_fit"] = {"error": str(err)}
-        rep.beta_total_fit = rep.fits["total_fit"].get("beta", math.nan)
-        rep.beta_best_fit = rep.fits["best_fit"].get("beta", math.nan)
+                rep.fits = BetaFits(total_fit=g, best_error=str(err))
+        rep.beta_total_fit = rep.fits.beta("total_fit")
+        rep.beta_best_fit = rep.fits.beta("best_fit")
 
     def budget(self, rep: TriggerReport) -> None:
-        from .energy import GrowthFit
         ft = rep.fine["t"]
         for name in ("total_fit", "best_fit"):
-            f = rep.fits.get(name, {})
-            if "beta" not in f:
+            g = getattr(rep.fits, name)
+            if g is None:
                 rep.energy[name] = None
                 continue
-            g = GrowthFit(**f)
             sel = np.nonzero((ft >= g.t_from - 1e-12) & (ft <= g.t_to + 1e-12))[0]
             if sel.size > self.o.budget_points:
                 sel = sel[np.linspace(0, sel.size - 1, self.o.budget_points).round().astype(int)]
             steps = [self.replay.step_of(ft[k]) for k in sel]
             probes = self.probe_many(self.replay.states_at(steps))
             c = contributions(probes, g)
-            rep.energy[name] = None if c is None else c.to_dict()
+            rep.energy[name] = c
             rep.budget[name] = _probe_series(probes, rep.t_trigger)
 
 
-def _rattlers(net):
-    """Rattler mask of a network (Sec. III A), for the circuit count."""
-    return find_rattlers(net.n, net.i, net.j, net.wall_grain)
 
-
-def analyse_run(path, options: TriggerOptions = TriggerOptions(), comm=None,
+def analyze_run(path, options: TriggerOptions = TriggerOptions(), comm=None,
                 progress=None, interrupt=None, group_work: str = "probes") -> TriggerReport | None:
     """The trigger analysis (module docstring) of the finished run at ``path``
     (a run folder or its run.h5). ``progress``, if given, receives short

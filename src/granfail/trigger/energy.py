@@ -39,11 +39,11 @@ the sampling interval of the series.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["GrowthFit", "total_fit", "best_fit", "fit_exponential"]
+__all__ = ["GrowthFit", "BetaFits", "total_fit", "best_fit", "fit_exponential"]
 
 _MIN_POINTS = 3  # a line plus at least one degree of freedom for its error
 
@@ -68,6 +68,34 @@ class GrowthFit:
     beta_stderr: float
     log_amplitude: float
     rms_residual: float
+
+
+@dataclass(frozen=True)
+class BetaFits:
+    """The total and the best fit of a failure's E_kin (Sec. V G 1), or why
+    each could not be made (``*_error``); a fit neither made nor tried is
+    None with an empty error."""
+
+    total_fit: GrowthFit | None = None
+    best_fit: GrowthFit | None = None
+    total_error: str = ""
+    best_error: str = ""
+
+    def beta(self, name: str) -> float:
+        """beta of ``"total_fit"`` or ``"best_fit"``; NaN without that fit."""
+        fit = getattr(self, name)
+        return math.nan if fit is None else fit.beta
+
+    def to_dict(self) -> dict:
+        """Each fit as its fields, or ``{"error": why}``; fits not tried are left out."""
+        out = {}
+        for name, error in (("total_fit", self.total_error), ("best_fit", self.best_error)):
+            fit = getattr(self, name)
+            if fit is not None:
+                out[name] = asdict(fit)
+            elif error:
+                out[name] = {"error": error}
+        return out
 
 
 def _series(t, ekin):

@@ -49,7 +49,7 @@ because their checks use replicated data.)
 from __future__ import annotations
 
 from ..parallel import POLL, mpi_comm, receive, send_to_helpers
-from .probe import DENSE_LIMIT, Probe, probe_state, uses_solvers
+from .probe import PROBE_LAPACK_MAX_DOFS, Probe, probe_state, uses_solvers
 
 __all__ = ["ProbeGroup", "PeerProbeError", "serve", "collective", "check_group_work", "spectrum_flags", "GROUP_WORK", "TAG",
            "REPLY_TAG"]
@@ -160,10 +160,10 @@ class ProbeGroup:
         self.handed_out = 0  # probes made whole by another rank of the group ("probes")
 
     def probe(self, state, params, protocol, t_start: float, spectrum: bool = False,
-              dense_limit: int = DENSE_LIMIT) -> Probe:
+              lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS) -> Probe:
         """One probe: with ``"solves"`` on the whole group (when it has solves), else on rank 0 alone."""
-        kw = dict(params=params, protocol=protocol, t_start=t_start, spectrum=spectrum, dense_limit=dense_limit)
-        if self.work == "probes" or self.comm.Get_size() == 1 or not uses_solvers(state, dense_limit):
+        kw = dict(params=params, protocol=protocol, t_start=t_start, spectrum=spectrum, lapack_max_dofs=lapack_max_dofs)
+        if self.work == "probes" or self.comm.Get_size() == 1 or not uses_solvers(state, lapack_max_dofs):
             return probe_state(state, **kw)
         send_to_helpers(self.comm, ("probe", state, kw), TAG)
         pr = _probe_together(self.comm, state, kw)
@@ -171,7 +171,7 @@ class ProbeGroup:
         return pr
 
     def probe_many(self, states: list, params, protocol, t_start: float, spectrum=False,
-                   dense_limit: int = DENSE_LIMIT) -> list:
+                   lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS) -> list:
         """The Probes of independent ``states``, in their order. ``spectrum``:
         one flag for all, or one per state. With ``"probes"`` rank r of R
         probes states r, r + R, ... alone (module docstring); with
@@ -179,9 +179,9 @@ class ProbeGroup:
         flags = spectrum_flags(spectrum, len(states))
         size = self.comm.Get_size()
         if self.work == "solves" or size == 1 or len(states) < 2:
-            return [self.probe(s, params, protocol, t_start, spectrum=f, dense_limit=dense_limit)
+            return [self.probe(s, params, protocol, t_start, spectrum=f, lapack_max_dofs=lapack_max_dofs)
                     for s, f in zip(states, flags)]
-        kw = dict(params=params, protocol=protocol, t_start=t_start, dense_limit=dense_limit)
+        kw = dict(params=params, protocol=protocol, t_start=t_start, lapack_max_dofs=lapack_max_dofs)
         share = {r: list(range(r, len(states), size)) for r in range(size)}
         helpers = [r for r in range(1, size) if share[r]]
         for r in helpers:  # first the helpers' shares, so that they work while rank 0 does its own

@@ -9,10 +9,15 @@ makes that step mechanical. Every threshold is a field of
 Onset (:func:`find_onset`), on a finely sampled series ``(t, E_kin)``:
 
 1. *Failure and background.* The background is the median of E_kin over
-   ``background_window`` time units ending ``background_gap`` before the
+   ``baseline_window`` time units ending ``baseline_gap`` before the
    failure time ``t_failure``; ``t_failure`` is the first sample after that
-   window with ``E_kin > failure_factor * background`` (the same definition
-   as the loading protocol's failure criterion, 100 times the baseline).
+   window with ``E_kin > ke_factor * background``. The fields carry the
+   names of the loading protocol's
+   :class:`~granfail.dem.failure.FailureCriterion` and its defaults: the
+   same factor and window, and twice its ``baseline_gap``, because the
+   streaming detector refreshes its baseline every ``baseline_gap``, so at a
+   crossing its window ends between one and two gaps earlier; the search
+   after the run takes the earlier end.
    The two depend on each other, so they are found as a fixed point: start
    from a reference time (the ``t_failure`` hint if given, else the time of
    the largest E_kin), take the background before it, find the first
@@ -24,7 +29,7 @@ Onset (:func:`find_onset`), on a finely sampled series ``(t, E_kin)``:
    earlier (a stiffness transition, Sec. IV E, Fig. 8) is left behind. The
    walk does not go further back than the end of the background window; if
    E_kin stays above the level over the whole gap, status ``"no-return"``;
-   with ``max_background_gap`` set (0: not), the gap is then doubled (the
+   with ``max_baseline_gap`` set (0: not), the gap is then doubled (the
    background window moves back with it) and steps 1-2 are redone, up to
    that gap: a large packing creeps into failure over several time units,
    its E_kin rising slowly and unevenly before the exponential phase
@@ -34,7 +39,7 @@ Onset (:func:`find_onset`), on a finely sampled series ``(t, E_kin)``:
    raised the background itself (N = 4096: a background of 2e-4 from the
    last 2 time units of the window, where E_kin was already rising, against
    1.7e-5 before them; no sample reached 100 times it). The gap used is the
-   ``background_gap`` of the Onset's criterion.
+   ``baseline_gap`` of the Onset's criterion.
 3. *Start of the rise.* From ``t_cross`` the walk continues back over the
    samples that still rise at a logarithmic rate of at least ``rise_rate``
    per time unit; where the rise stops is ``t_onset``. On smooth simulation
@@ -74,6 +79,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from ..dem.failure import FailureCriterion
 from ..params import ParameterError, check_int, check_real
 
 __all__ = ["OnsetCriterion", "Onset", "TriggerEvents", "find_onset", "trigger_events", "failure_crossings"]
@@ -88,19 +94,19 @@ class OnsetCriterion:
     0.01-0.05).
     """
 
-    failure_factor: float = 100.0
-    background_window: float = 20.0
-    background_gap: float = 2.0
+    ke_factor: float = FailureCriterion.ke_factor
+    baseline_window: float = FailureCriterion.baseline_window
+    baseline_gap: float = 2 * FailureCriterion.baseline_gap
     background_factor: float = 2.0
     rise_rate: float = 2.0
-    min_background_points: int = 5
-    max_background_gap: float = 0.0
+    min_baseline_points: int = 5
+    max_baseline_gap: float = 0.0
     lag: float = 0.0
     compound_window: float = 0.05
     max_iterations: int = 20
 
     def __post_init__(self):
-        for k in ("background_window", "background_gap"):
+        for k in ("baseline_window", "baseline_gap"):
             check_real(k, getattr(self, k), positive=True)
         # rise_rate may be inf (no walk back over the rise, module docstring)
         if not (isinstance(self.rise_rate, (int, float)) and not isinstance(self.rise_rate, bool)
@@ -110,11 +116,11 @@ class OnsetCriterion:
             check_real(k, getattr(self, k), positive=True, allow_zero=True)
         if not self.background_factor >= 1:
             raise ValueError(f"background_factor={self.background_factor!r}: must be >= 1")
-        if not (math.isfinite(self.failure_factor) and self.failure_factor > self.background_factor):
-            raise ValueError(f"failure_factor={self.failure_factor!r}: must be finite and > background_factor")
-        for k in ("min_background_points", "max_iterations"):
+        if not (math.isfinite(self.ke_factor) and self.ke_factor > self.background_factor):
+            raise ValueError(f"ke_factor={self.ke_factor!r}: must be finite and > background_factor")
+        for k in ("min_baseline_points", "max_iterations"):
             check_int(k, getattr(self, k), minimum=1)
-        check_real("max_background_gap", self.max_background_gap, positive=True, allow_zero=True)
+        check_real("max_baseline_gap", self.max_baseline_gap, positive=True, allow_zero=True)
 
 
 @dataclass(frozen=True)
@@ -122,9 +128,9 @@ class Onset:
     """Result of :func:`find_onset`.
 
     ``status`` is ``"ok"``, ``"no-failure"`` (E_kin never exceeds
-    ``failure_factor`` times the background; ``t_failure``, ``t_cross`` and
+    ``ke_factor`` times the background; ``t_failure``, ``t_cross`` and
     ``t_onset`` are NaN) or ``"no-return"`` (the rise does not come back to
-    the background within ``background_gap`` before ``t_failure``;
+    the background within ``baseline_gap`` before ``t_failure``;
     ``t_cross``, ``t_onset`` and ``t_rise`` are NaN). ``t_rise`` is the
     sample just after ``t_onset``, the first of the rise. ``rise_factor`` is the largest
     E_kin over the background, ``t_peak`` its time; ``index_*`` are sample
@@ -201,11 +207,11 @@ def _background(t, e, t_ref, c: OnsetCriterion):
     from after a small bump that has not quite decayed (N = 16); a creep that is itself the
     start of failure raises it too, which the widening of the gap (module docstring, step 2)
     takes care of."""
-    hi = t_ref - c.background_gap
-    sel = np.nonzero((t >= hi - c.background_window) & (t <= hi))[0]
-    if sel.size < c.min_background_points:
+    hi = t_ref - c.baseline_gap
+    sel = np.nonzero((t >= hi - c.baseline_window) & (t <= hi))[0]
+    if sel.size < c.min_baseline_points:
         raise ValueError(f"only {sel.size} sample(s) in the background window "
-                         f"[{hi - c.background_window:g}, {hi:g}]; need {c.min_background_points} "
+                         f"[{hi - c.baseline_window:g}, {hi:g}]; need {c.min_baseline_points} "
                          "(series too short before the failure, or window too small)")
     return float(np.median(e[sel])), int(sel[-1]) + 1
 
@@ -229,10 +235,10 @@ def find_onset(t, ekin, criterion: OnsetCriterion = OnsetCriterion(), t_failure:
     c = criterion
     while True:  # step 2's widening of the gap
         o = _onset(t, e, c, t_failure)
-        wider = 2 * c.background_gap
-        if o.status not in ("no-return", "no-failure") or wider > criterion.max_background_gap:
+        wider = 2 * c.baseline_gap
+        if o.status not in ("no-return", "no-failure") or wider > criterion.max_baseline_gap:
             return o
-        c = replace(c, background_gap=wider)
+        c = replace(c, baseline_gap=wider)
 
 
 def _onset(t, e, c: OnsetCriterion, t_failure: float | None) -> Onset:
@@ -253,7 +259,7 @@ def _onset(t, e, c: OnsetCriterion, t_failure: float | None) -> Onset:
     k_f = -1
     for _ in range(c.max_iterations):
         bg, k_after = _background(t, e, t_ref, c)
-        above = np.nonzero(e[k_after:] > c.failure_factor * bg)[0]
+        above = np.nonzero(e[k_after:] > c.ke_factor * bg)[0]
         if above.size == 0:
             return result("no-failure", bg)
         k_new = k_after + int(above[0])
@@ -298,9 +304,9 @@ def trigger_events(onset: Onset, event_times, criterion: OnsetCriterion | None =
 
 
 def failure_crossings(t, ekin, criterion: OnsetCriterion = OnsetCriterion()) -> np.ndarray:
-    """Indices of the samples at which E_kin exceeds ``failure_factor`` times
-    the median over the background window before them (``background_window``
-    ending ``background_gap`` earlier), in time order. This is the crossing
+    """Indices of the samples at which E_kin exceeds ``ke_factor`` times
+    the median over the background window before them (``baseline_window``
+    ending ``baseline_gap`` earlier), in time order. This is the crossing
     of step 1 of :func:`find_onset` found from the past rather than from a
     hint: a failure that starts with a staircase of bumps raises the later
     background, and a fixed point started from a late hint can then miss the
@@ -309,11 +315,11 @@ def failure_crossings(t, ekin, criterion: OnsetCriterion = OnsetCriterion()) -> 
     c = criterion
     t, e = _series(t, ekin)
     # every sample's window [t_k - gap - window, t_k - gap] as index ranges
-    lo = np.searchsorted(t, t - c.background_gap - c.background_window, side="left")
-    hi = np.searchsorted(t, t - c.background_gap, side="right")
-    ok = (hi - lo) >= c.min_background_points
+    lo = np.searchsorted(t, t - c.baseline_gap - c.baseline_window, side="left")
+    hi = np.searchsorted(t, t - c.baseline_gap, side="right")
+    ok = (hi - lo) >= c.min_baseline_points
     # the window's median is at least the smallest E_kin before it, so only
-    # samples above failure_factor times that running minimum can cross
-    ok &= e > c.failure_factor * np.minimum.accumulate(e)
-    hits = [k for k in np.nonzero(ok)[0] if e[k] > c.failure_factor * float(np.median(e[lo[k]:hi[k]]))]
+    # samples above ke_factor times that running minimum can cross
+    ok &= e > c.ke_factor * np.minimum.accumulate(e)
+    hits = [k for k in np.nonzero(ok)[0] if e[k] > c.ke_factor * float(np.median(e[lo[k]:hi[k]]))]
     return np.array(hits, dtype=np.int64)

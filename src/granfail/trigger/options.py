@@ -12,7 +12,7 @@ from ..params import ParameterError, check_int, check_real
 from ..dem.protocols import Interrupted
 from .classify import ClassifyCriterion
 from .onset import OnsetCriterion
-from .probe import DENSE_LIMIT
+from .probe import PROBE_LAPACK_MAX_DOFS
 
 __all__ = ["TriggerOptions", "TriggerInterrupted"]
 
@@ -40,13 +40,13 @@ class TriggerOptions:
     before the confirmed failure (a staircase of bumps keeps the packing
     vibrating), the onset of the largest rise within the strain's
     confirmation window is measured against the median of this many time
-    units before it (0: no such second try). ``max_background_gap``: when
+    units before it (0: no such second try). ``max_baseline_gap``: when
     that and the slow-flow try find no onset either, the onset's gap is
     doubled up to this (:mod:`.onset`, step 2; a creep into failure longer
     than the gap, as large packings show; 0: no such try). ``burst_window``:
     when that finds no onset either, the same widening is tried once more
     with the background measured over this many time units instead of the
-    criterion's ``background_window`` (0: no such try). Large packings slip
+    criterion's ``baseline_window`` (0: no such try). Large packings slip
     in bursts that decay back to rest: in the last 80 time units before
     the failure of an N = 16384 packing (seed 10001) E_kin rose to 1e-3 and
     more in four bursts 8-16 units long, and was at rest (about 5e-6) only
@@ -69,37 +69,37 @@ class TriggerOptions:
     total_duration: float = 1.0
     best_window: int = 15
     budget_points: int = 30
-    dense_limit: int = DENSE_LIMIT
+    lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS
     max_delay: float = 0.5
     staircase_window: float = 5.0
     best_from: float = 0.5
-    max_background_gap: float = 16.0
+    max_baseline_gap: float = 16.0
     burst_window: float = 5.0
 
     def __post_init__(self):
         for k in ("fine_interval", "fine_before", "fine_after", "follow_interval", "table_offset",
                   "series_interval", "total_duration", "max_delay"):
             check_real(k, getattr(self, k), positive=True)
-        for k in ("series_before", "series_after", "staircase_window", "best_from", "max_background_gap",
+        for k in ("series_before", "series_after", "staircase_window", "best_from", "max_baseline_gap",
                   "burst_window"):
             check_real(k, getattr(self, k), positive=True, allow_zero=True)
         if not self.best_from < 1:
             raise ParameterError(f"best_from={self.best_from!r}: must be in [0, 1)")
-        for k, lo in (("best_window", 3), ("budget_points", 1), ("dense_limit", 0)):
+        for k, lo in (("best_window", 3), ("budget_points", 1), ("lapack_max_dofs", 0)):
             check_int(k, getattr(self, k), minimum=lo)
 
     def onset_tries(self) -> list:
         """The onset criteria tried, in order, on the replayed window when
         the default finds no onset (and neither the staircase nor the
         slow-failure try does): ``[(name, OnsetCriterion)]``: ``"creep"``,
-        the gap widened up to ``max_background_gap``; ``"bursts"``, the same
+        the gap widened up to ``max_baseline_gap``; ``"bursts"``, the same
         with the background over ``burst_window`` (class docstring). A try
         whose option is 0 is left out."""
         out = []
-        if self.max_background_gap > self.onset.background_gap:
-            out.append(("creep", replace(self.onset, max_background_gap=self.max_background_gap)))
-            if 0 < self.burst_window < self.onset.background_window:
-                out.append(("bursts", replace(self.onset, background_window=self.burst_window,
-                                              max_background_gap=self.max_background_gap)))
+        if self.max_baseline_gap > self.onset.baseline_gap:
+            out.append(("creep", replace(self.onset, max_baseline_gap=self.max_baseline_gap)))
+            if 0 < self.burst_window < self.onset.baseline_window:
+                out.append(("bursts", replace(self.onset, baseline_window=self.burst_window,
+                                              max_baseline_gap=self.max_baseline_gap)))
         return out
 

@@ -13,7 +13,7 @@ of later states can be compared with it (Fig. 13).
 Velocities are the DEM's own (``v_x, v_y, r omega`` per grain, then the
 wall velocities), restricted to the DOFs of k.
 
-Small systems (at most ``dense_limit`` DOFs) use LAPACK: the SVD of a
+Small systems (at most ``lapack_max_dofs`` DOFs) use LAPACK: the SVD of a
 200 x 200 matrix costs less than assembling it in PETSc. Larger ones use
 PETSc/SLEPc (:func:`granfail.spectrum.smallest_singular_triplets`, options
 under ``-granfail_trigger_svd_``, and the bordered pseudoinverse of
@@ -43,14 +43,13 @@ from ..dem.protocols import LoadingProtocol
 from ..dem.scene import State
 from ..mechanics.stiffness import NoContactsError, Stiffness, assemble, assemble_coo, dof_map, hyperstaticity
 
-__all__ = ["Probe", "probe_state", "quasistatic_ratio", "uses_solvers", "DENSE_LIMIT", "load_rate_at", "overlap_with",
+__all__ = ["Probe", "probe_state", "quasistatic_ratio", "uses_solvers", "PROBE_LAPACK_MAX_DOFS", "load_rate_at", "overlap_with",
            "full_velocity"]
 
-#: DOFs up to which a probe uses LAPACK instead of PETSc/SLEPc. A dense probe
-#: costs several O(n^3) SVDs (k, its pseudoinverse, the equilibrium matrix);
-#: measured on one core, dense and sparse probes cost the same near 200 DOFs
-#: (N = 64) and the dense one 4x more at 370 (N = 128)
-DENSE_LIMIT = 200
+#: DOFs up to which a probe uses LAPACK instead of PETSc/SLEPc: a dense probe
+#: costs several O(n^3) SVDs (k, its pseudoinverse, the equilibrium matrix),
+#: and near this size (N of about 64) both paths cost the same
+PROBE_LAPACK_MAX_DOFS = 200
 
 
 @dataclass
@@ -178,16 +177,16 @@ def _unanalysable(dofs) -> str:
     return ""
 
 
-def uses_solvers(state: State, dense_limit: int = DENSE_LIMIT) -> bool:
+def uses_solvers(state: State, lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS) -> bool:
     """Whether :func:`probe_state` of ``state`` takes the PETSc/SLEPc path
     (the only one with collective calls on its ``comm``) rather than LAPACK
     or an early return."""
     dofs = dof_map(contact_network(state))
-    return not _unanalysable(dofs) and dofs.size > dense_limit
+    return not _unanalysable(dofs) and dofs.size > lapack_max_dofs
 
 
 def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_start: float,
-                spectrum: bool = False, dense_limit: int = DENSE_LIMIT, comm=None,
+                spectrum: bool = False, lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS, comm=None,
                 before_solves=None) -> Probe:
     """Measure ``state`` (see the module docstring); never modifies it.
     ``comm``: the communicator of the PETSc path's matrices and solves
@@ -214,8 +213,8 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
     # term of Eq. 28 the rate at this time
     eps = protocol.loading_rate(params)
     fdot = load_rate_vector(dofs, eps)
-    dense = dofs.size <= dense_limit
-    h = hyperstaticity(net, dofs, law, max_dense=dense_limit if dense else 0)
+    dense = dofs.size <= lapack_max_dofs
+    h = hyperstaticity(net, dofs, law, lapack_max=lapack_max_dofs if dense else 0)
     pr.H = float(h.H)
     pr.H_numeric = _or_nan(h.H_numeric)
     v = velocity_vector(state, dofs)

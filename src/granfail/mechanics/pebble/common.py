@@ -1,4 +1,4 @@
-"""The status codes, bar counts, rattler pruning and the count a pebble game reports (docs/method/pebble.md)."""
+"""The status codes, bar counts and the count a pebble game reports (docs/method/pebble.md)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -24,30 +24,6 @@ def bars_from_status(status) -> np.ndarray:
     if bad.any():
         raise ValueError(f"unknown contact status {s[bad][0]!r}")
     return bars
-
-
-def prune_rattlers(n: int, pairs, bars, wall_grain=(), wall_bars=None, min_contacts: int = 2) -> np.ndarray:
-    """Grains with fewer than ``min_contacts`` closed contacts (walls included), removed
-    recursively, as the contacts module's ``find_rattlers`` does. Returns a boolean mask."""
-    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
-    bars = np.asarray(bars)
-    wall_grain = np.asarray(wall_grain, np.int64).reshape(-1)
-    wb = np.ones(wall_grain.size, bool) if wall_bars is None else np.asarray(wall_bars) > 0
-    closed = bars > 0
-    i, j = pairs[closed, 0], pairs[closed, 1]
-    wg = wall_grain[wb]
-    rattler = np.zeros(n, bool)
-    alive = np.ones(i.size, bool)
-    walive = np.ones(wg.size, bool)
-    while True:
-        deg = (np.bincount(wg[walive], minlength=n) + np.bincount(i[alive], minlength=n)
-               + np.bincount(j[alive], minlength=n))
-        new = (deg < min_contacts) & ~rattler
-        if not new.any():
-            return rattler
-        rattler |= new
-        alive &= ~(rattler[i] | rattler[j])
-        walive &= ~rattler[wg]
 
 
 @dataclass(frozen=True)

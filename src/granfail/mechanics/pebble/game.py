@@ -6,7 +6,8 @@ from collections import deque
 
 import numpy as np
 
-from .common import _GRAIN_PEBBLES, _L, _WALL_PEBBLES, PebbleCount, bars_from_status, prune_rattlers
+from ...dem.contacts import find_rattlers
+from .common import _GRAIN_PEBBLES, _L, _WALL_PEBBLES, PebbleCount, bars_from_status
 from .hypergraph import HypergraphPebbleGame
 
 
@@ -493,7 +494,8 @@ def count_mechanisms(n_bodies: int, pairs, bars_per_contact, wall_grain=(), wall
     contacts, ``wall_bars`` 0/1 each (default all closed). Walls without a
     closed contact are not degrees of freedom unless ``keep_idle_walls``
     (the rule of the stiffness module's ``dof_map``). With
-    ``remove_rattlers`` the grains of :func:`prune_rattlers` are removed
+    ``remove_rattlers`` the grains of :func:`granfail.dem.contacts.find_rattlers` (over the
+    contacts with bars) are removed
     with their contacts first; otherwise every grain is a body. ``order``:
     see :class:`PebbleGame`.
     """
@@ -505,7 +507,8 @@ def count_mechanisms(n_bodies: int, pairs, bars_per_contact, wall_grain=(), wall
     order = None if order is None else np.asarray(order, float).reshape(-1)
     n = int(n_bodies)
     if remove_rattlers:
-        rattler = prune_rattlers(n, pairs, bars, wall_grain, wbars)
+        closed = bars > 0
+        rattler = find_rattlers(n, pairs[closed, 0], pairs[closed, 1], wall_grain[wbars > 0])
         keep = np.flatnonzero(~rattler)
         slot = np.full(n, -1, np.int64)
         slot[keep] = np.arange(keep.size)

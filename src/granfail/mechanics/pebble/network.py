@@ -2,7 +2,7 @@
 
 Duck-typed on :class:`granfail.dem.contacts.ContactNetwork` and
 :class:`granfail.mechanics.stiffness.DofMap` (their fields, not their
-classes), so the pebble package still imports nothing from granfail.
+classes), so the pebble package needs neither class.
 """
 from __future__ import annotations
 

@@ -14,7 +14,7 @@ import scipy.sparse.linalg as spla
 from .common import (_bordered_lu, _csr, _dense, constraint_basis)
 
 #: DOFs up to which :func:`flutter_spectrum` uses LAPACK (nonsymmetric eig with left vectors)
-DENSE_LIMIT_FLUTTER = 800
+FLUTTER_LAPACK_MAX_DOFS = 800
 #: complex pairs whose undamped growth is below this fraction of their modal damping rate keep the
 #: modal (first-order) damped growth: only those near or above the threshold are refined
 REFINE_FRACTION = 0.5
@@ -239,7 +239,7 @@ def damped_exponents(K, m, C=None, remove=None) -> np.ndarray:
 
 
 def flutter_spectrum(k_tot, masses, damping=None, remove=None, n_values: int = 20, sigma: float = 0.0,
-                     method: str = "auto", dense_limit: int = DENSE_LIMIT_FLUTTER, complex_rtol: float = 1e-9,
+                     method: str = "auto", lapack_max_dofs: int = FLUTTER_LAPACK_MAX_DOFS, complex_rtol: float = 1e-9,
                      exact: bool | None = None, tol: float = 0.0, vectors: bool = False,
                      null_rtol: float = 1e-8, refine: bool = True) -> FlutterResult:
     """Eigenvalues of ``M^-1 k_tot`` with growth rates and the damping
@@ -261,7 +261,7 @@ def flutter_spectrum(k_tot, masses, damping=None, remove=None, n_values: int = 2
     one sparse LU of ``[[K - sigma M, M Z], [Z^T M, -I / rho]]``; the
     ``n_values`` eigenvalues nearest sigma, whose left vectors come from one
     step of inverse iteration with a complex LU of ``(K - lam M)^H`` each).
-    ``auto``: dense up to ``dense_limit`` DOFs.
+    ``auto``: dense up to ``lapack_max_dofs`` DOFs.
 
     ``refine`` (with damping): the modes that can grow (one member of each
     complex pair whose undamped growth is at least ``REFINE_FRACTION`` of its
@@ -293,7 +293,7 @@ def flutter_spectrum(k_tot, masses, damping=None, remove=None, n_values: int = 2
                              "use annihilated_subspace to pick them")
     C = None if damping is None else (damping.tocsr() if sp.issparse(damping) else np.asarray(damping, float))
     if method == "auto":
-        method = "dense" if n <= dense_limit else "sparse"
+        method = "dense" if n <= lapack_max_dofs else "sparse"
     if method not in ("dense", "sparse"):
         raise ValueError(f"method={method!r}: choose auto, dense or sparse")
     MZ = m[:, None] * Z

@@ -14,7 +14,7 @@ from .common import (_EPS, _bordered_lu, _csr, _dense, admissible_basis,
                      annihilated_subspace, constraint_basis, symmetric_part)
 
 #: DOFs up to which :func:`hill_spectrum` uses LAPACK (the compression and eigh cost O(n^3))
-DENSE_LIMIT_HILL = 1200
+HILL_LAPACK_MAX_DOFS = 1200
 
 
 @dataclass
@@ -74,7 +74,7 @@ def _neg_tol(scale: float, n: int) -> float:
 
 
 def hill_spectrum(k_tot, remove=None, n_values: int = 6, method: str = "auto",
-                  dense_limit: int = DENSE_LIMIT_HILL, sigma: float | None = None, tol: float = 1e-10,
+                  lapack_max_dofs: int = HILL_LAPACK_MAX_DOFS, sigma: float | None = None, tol: float = 1e-10,
                   symmetric: bool = False, inertia: bool = True) -> HillResult:
     """Smallest eigenvalues of ``S = (k_tot + k_tot^T) / 2`` on the complement
     of span(``remove``) (module docstring, (a)): Hill's condition holds when
@@ -90,7 +90,7 @@ def hill_spectrum(k_tot, remove=None, n_values: int = 6, method: str = "auto",
     bordered matrix ``[[S - sigma I, Z], [Z^T, 0]]``, which solves
     ``P (S - sigma) P x = P b`` for ``x perp Z``); ``lobpcg`` (scipy LOBPCG
     with ``Z`` as constraints, the bordered solve at ``sigma`` as
-    preconditioner). ``auto``: dense up to ``dense_limit`` DOFs, else
+    preconditioner). ``auto``: dense up to ``lapack_max_dofs`` DOFs, else
     shift-invert.
 
     ``sigma`` (sparse paths): the shift. None chooses it below the spectrum
@@ -112,7 +112,7 @@ def hill_spectrum(k_tot, remove=None, n_values: int = 6, method: str = "auto",
     dim = n - d
     scale = float(abs(S).sum(axis=1).max()) if sp.issparse(S) else float(np.abs(S).sum(axis=1).max())
     if method == "auto":
-        method = "dense" if n <= dense_limit else "shift-invert"
+        method = "dense" if n <= lapack_max_dofs else "shift-invert"
     if method not in ("dense", "shift-invert", "lobpcg"):
         raise ValueError(f"method={method!r}: choose auto, dense, shift-invert or lobpcg")
     m = min(n_values, dim)
