@@ -271,6 +271,12 @@ SUMMARY_NOTES = {
     "null_modes_at": "... just after the trigger", "null_modes_during": "... at t_trigger + 0.2",
     "null_loops_before": "rotation-only mechanisms (Fig. 5's loops, the rotational class) at t_trigger - 0.2",
     "null_loops_at": "... just after the trigger", "null_loops_during": "... at t_trigger + 0.2",
+    "pebble_dof_before": "degrees of freedom of the generic framework on the same network (pebble game, "
+                         "docs/method/pebble.md), trivial motions included, at t_trigger - 0.2",
+    "pebble_dof_at": "... just after the trigger", "pebble_dof_during": "... at t_trigger + 0.2",
+    "friction_null_modes_before": "null dimension of k minus pebble_dof: null modes that come from the friction "
+                                  "coupling and the force magnitudes, not the topology, at t_trigger - 0.2",
+    "friction_null_modes_at": "... just after the trigger", "friction_null_modes_during": "... at t_trigger + 0.2",
     "circuits": "circuits of the contact network just before the trigger: counts by length `\"3\"` ... "
                 "`\"9\"`, `\">9\"`, `even`, `odd`, `total` (Table III)",
     "circuits_initial": "the same at the loading start",
@@ -336,6 +342,8 @@ PROBE_NOTES = {
     "null_total": "null dimension of k (with the spectrum only)",
     "null_nontrivial": "nontrivial null modes of k (with the spectrum only)",
     "null_loops": "rotation-only mechanisms of k, Fig. 5's loops (with the spectrum only)",
+    "pebble_dof": "degrees of freedom of the generic framework, pebble game (with the spectrum only)",
+    "friction_null_modes": "null_total - pebble_dof: null modes the topology does not give (with the spectrum only)",
     "sigma_min": "smallest nonzero singular value of k (with the spectrum only)",
 }
 ONSET_JSON_NOTES = {

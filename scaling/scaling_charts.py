@@ -7,7 +7,8 @@ ensembles under scaling/results/ensembles/n<N>/ by default, or any folders
 given. Nothing is recomputed, so a re-analysed or extended ensemble is
 charted again in seconds.
 
-    .venv/bin/python scaling/scaling_charts.py [FOLDER ...] [--import STUDY_DIR] [--out scaling/results]
+    .venv/bin/python scaling/scaling_charts.py [FOLDER ...] [--import STUDY_DIR] [--import-keys DIR:KEY,KEY]
+                                               [--out scaling/results]
                                                [--json PATH|-] [--page docs/results/scaling.md]
 
 Writes to --out: scaling_tables.md and .json, and the charts
@@ -25,6 +26,7 @@ N with at least three seeds (least squares in log-log on the medians).
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import statistics
@@ -463,6 +465,45 @@ def import_summaries(source: str, dest: str = ENSEMBLES) -> int:
     return copied
 
 
+def import_keys(source: str, keys: list[str], dest: str = ENSEMBLES) -> int:
+    """Merge the trigger keys ``keys`` of the re-analysed summaries of a study or ensemble folder
+    into the committed summaries of the same seeds under ``dest``, every other key kept as it is
+    (a re-analysis that adds a measure changes only that measure). A key is placed where the
+    source has it. Refuses (ValueError) a seed whose trigger mechanism or nontrivial null-mode
+    counts differ between the two, since its other keys would then be stale. Returns the number
+    of summaries updated."""
+    from granfail.io.jsonio import write_json_atomic
+    same = ("trigger_mechanism", "null_modes_before", "null_modes_at", "null_modes_during")
+    updated = 0
+    for nd in sorted(os.listdir(source)):
+        src_n = os.path.join(source, nd)
+        if not (nd.startswith("n") and nd[1:].isdigit() and os.path.isdir(os.path.join(dest, nd))):
+            continue
+        for seed in sorted(os.listdir(src_n)):
+            src, target = os.path.join(src_n, seed, "summary.json"), os.path.join(dest, nd, seed, "summary.json")
+            if not (os.path.isfile(src) and os.path.isfile(target)):
+                continue
+            with open(src) as fh:
+                new = json.load(fh)
+            with open(target) as fh:
+                old = json.load(fh)
+            if "trigger_mechanism" not in old:
+                continue
+            if any(new.get(k) != old.get(k) for k in same):
+                raise ValueError(f"{nd}/{seed}: the re-analysis changes "
+                                 + ", ".join(k for k in same if new.get(k) != old.get(k)))
+            merged = {}
+            for k in new:
+                if k in keys:
+                    merged[k] = new[k]
+                elif k in old:
+                    merged[k] = old[k]
+            merged.update({k: v for k, v in old.items() if k not in merged})
+            write_json_atomic(target, merged)
+            updated += 1
+    return updated
+
+
 def main(argv=None) -> int:
     from granfail.cli.grammar import ArgumentParser
     from granfail.io.jsonio import emit_json, write_bytes_atomic, write_json_atomic
@@ -474,6 +515,9 @@ def main(argv=None) -> int:
     ap.add_argument("--import", dest="imports", action="append", default=[], metavar="DIR",
                     help="first copy the summaries of the study or ensemble folder DIR (its n<N>/...) into "
                          f"{os.path.relpath(ENSEMBLES)}")
+    ap.add_argument("--import-keys", metavar="DIR:KEY,KEY", action="append", default=[],
+                    help="first merge these trigger keys of the re-analysed summaries of DIR into the committed "
+                         "summaries of the same seeds, every other key unchanged")
     ap.add_argument("--page", metavar="PATH", help="also rebuild the scaling tables and the sizing table of "
                                                   "this page (between its markers; readme_tables.py), e.g. "
                                                   "docs/results/scaling.md")
@@ -484,6 +528,15 @@ def main(argv=None) -> int:
         if not os.path.isdir(src):
             ap.error(f"--import {src}: no such folder")
         print(f"scaling_charts: {import_summaries(src)} summaries from {src}", file=sys.stderr)
+    for spec in args.import_keys:
+        src, _, keys = spec.rpartition(":")
+        if not os.path.isdir(src) or not keys:
+            ap.error(f"--import-keys {spec}: expected DIR:KEY,KEY with an existing DIR")
+        try:
+            n = import_keys(src, keys.split(","))
+        except ValueError as e:
+            ap.error(f"--import-keys {spec}: {e}")
+        print(f"scaling_charts: {keys} merged into {n} summaries from {src}", file=sys.stderr)
     folders = args.folders or sorted((os.path.join(ENSEMBLES, d) for d in os.listdir(ENSEMBLES)
                                       if d.startswith("n") and d[1:].isdigit()), key=lambda p: int(p.rsplit("n", 1)[1]))
     data = gather(folders)

@@ -236,3 +236,19 @@ def test_table_iv_with_the_rotation_loops():
     assert "rotation loops" in T.format_report(rep)
     g_old = T.tabulate_group(16, ss[2:])
     assert "rotation loops" not in T.format_report(T.TableReport(folders=["f"], groups=[g_old]))
+
+
+def test_friction_induced_null_modes_rows():
+    # mean over the summaries that record the pebble comparison; the rows appear only when one does
+    ss = [_summary(16, 0, "null_mode", friction_null_modes_before=0, friction_null_modes_at=1,
+                   friction_null_modes_during=2),
+          _summary(16, 1, "instability", friction_null_modes_before=0, friction_null_modes_at=0,
+                   friction_null_modes_during=1),
+          _summary(16, 2, "ambushed")]
+    g = T.tabulate_group(16, ss)
+    rows = {r.name: r for r in g.friction_null_modes}
+    assert [rows[k].mean for k in ("before", "at", "during")] == [0.0, 0.5, 1.5]
+    assert all(rows[k].used == 2 and rows[k].missing == 1 and rows[k].paper_mean is None for k in rows)
+    assert "Friction-induced null modes" in T.format_report(T.TableReport(folders=["f"], groups=[g]))
+    g_old = T.tabulate_group(16, ss[2:])
+    assert "Friction-induced" not in T.format_report(T.TableReport(folders=["f"], groups=[g_old]))

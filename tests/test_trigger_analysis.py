@@ -370,6 +370,33 @@ def test_probe_sparse_path_agrees_with_lapack(failed_run):
         assert abs(getattr(sparse, k) - getattr(dense, k)) <= bound * abs(getattr(dense, k)) + 1e-300, k
 
 
+def test_probe_counts_the_null_modes_beyond_the_pebble_game(failed_run):
+    """With the spectrum, a probe carries the pebble game's count of the generic framework on
+    its network and the null modes beyond it; the generic rank is the largest rank any
+    realisation of the network can have, so the null dimension is never below the count.
+    Without the spectrum both are None."""
+    from granfail.mechanics.pebble import count_network
+    from granfail.mechanics.stiffness import dof_map
+    from granfail.dem.contacts import contact_network
+    out, o = failed_run
+    with RunFile(out) as rf:
+        proto = loading_protocol_from_dict(rf.meta["loading"])
+        names = [r[0] for r in rf.snapshot_info() if r[3] == "pre_failure"]
+        states, t0, params = [rf.snapshot(n) for n in names], rf.t_start, rf.params
+    checked = 0
+    for state in states:
+        p = probe_state(state, params, proto, t0, spectrum=True)
+        if not p.ok:
+            continue
+        net = contact_network(state)
+        assert p.pebble_dof == count_network(net, dof_map(net)).dof
+        assert p.friction_null_modes == p.null_total - p.pebble_dof >= 0
+        checked += 1
+    assert checked >= 10, checked
+    plain = probe_state(states[0], params, proto, t0, spectrum=False)
+    assert plain.pebble_dof is None and plain.friction_null_modes is None
+
+
 def test_a_probe_of_the_motion_alone_solves_for_the_null_spaces_only(failed_run, monkeypatch):
     """probe_state(spectrum=False) on the PETSc path asks for the null spaces alone (no smallest
     nonzero triplets: smallest_singular_triplets is never called), and its v_th forms agree with

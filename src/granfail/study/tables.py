@@ -175,6 +175,7 @@ class GroupTable:
     circuits_initial: list = field(default_factory=list)  # MeanRow, Table III at the loading start
     null_modes: list = field(default_factory=list)  # MeanRow, Table IV
     null_modes_with_loops: list = field(default_factory=list)  # MeanRow, Table IV counting Fig. 5's loops
+    friction_null_modes: list = field(default_factory=list)  # MeanRow, null modes beyond the pebble count
     energy_total_fit: list = field(default_factory=list)  # MeanRow, Table V
     energy_best_fit: list = field(default_factory=list)
     scalars: list = field(default_factory=list)  # MeanRow
@@ -306,6 +307,10 @@ def tabulate_group(n: int, summaries: list) -> GroupTable:
                       else s[f"null_modes_{k}"] + s[f"null_loops_{k}"] for s in summaries], size,
                   PV.Stat(paper_nm[k], None, PV.NULL_MODES_SOURCE) if k in paper_nm else None, paper_n, True)
         for k in ("before", "at", "during")]
+    # the null modes the topology does not give (null dimension of k minus the pebble game's count) at
+    # Table IV's times; summaries made without the pebble count have no value here
+    g.friction_null_modes = [_mean_row(k, [s.get(f"friction_null_modes_{k}") for s in summaries], size)
+                             for k in ("before", "at", "during")]
     beta_key = {"total_fit": "beta_theory", "best_fit": "beta_best_fit"}
     for fit in ("total_fit", "best_fit"):
         paper = PV.ENERGY_CONTRIBUTIONS[fit] if n == 16 else {}
@@ -464,6 +469,9 @@ def format_report(rep: TableReport) -> str:
                              g.null_modes)
         if any(r.used for r in g.null_modes_with_loops):
             lines += _mean_lines("Table IV with the rotation loops of Fig. 5 counted", g.null_modes_with_loops)
+        if any(r.used for r in g.friction_null_modes):
+            lines += _mean_lines("Friction-induced null modes per packing (null dimension of k minus the pebble "
+                                 "game's count)", g.friction_null_modes)
         lines += _mean_lines("Table V, total fit: beta (Eq. 28) and contributions to d2E_kin/dt2 (%)",
                              g.energy_total_fit)
         lines += _mean_lines("Table V, best fit: beta and contributions (%)", g.energy_best_fit)

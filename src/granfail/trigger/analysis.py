@@ -129,7 +129,8 @@ SUMMARY_KEYS = ("t_trigger", "R_trigger", "trigger_mechanism", "trigger_reason",
                 "trigger_kind", "second_status_change", "second_mechanism", "beta_total_fit", "beta_best_fit",
                 "beta_theory", "energy_contributions", "H_initial", "H_before", "H_at", "H_after",
                 "null_modes_before", "null_modes_at", "null_modes_during", "null_loops_before", "null_loops_at",
-                "null_loops_during", "circuits", "circuits_initial", "nf_dot_nv",
+                "null_loops_during", "pebble_dof_before", "pebble_dof_at", "pebble_dof_during",
+                "friction_null_modes_before", "friction_null_modes_at", "friction_null_modes_during", "circuits", "circuits_initial", "nf_dot_nv",
                 "v_along_vth_before", "v_along_vth_at", "v_along_vth_during", "cos_v_vth_during",
                 "trigger_analysis_time", "localisation")
 
@@ -193,11 +194,14 @@ class TriggerReport:
         def num(x):
             return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
 
+        def count(p, name):
+            return None if p is None or getattr(p, name) is None else int(getattr(p, name))
+
         def nm(p):
-            return None if p is None or p.null_nontrivial is None else int(p.null_nontrivial)
+            return count(p, "null_nontrivial")
 
         def loops(p):
-            return None if p is None or p.null_loops is None else int(p.null_loops)
+            return count(p, "null_loops")
         before, after = self.table_before, self.table_during
         return {
             "t_trigger": num(self.t_trigger), "R_trigger": num(self.R_trigger),
@@ -216,6 +220,9 @@ class TriggerReport:
             "H_after": num(after.H if after else math.nan),
             "null_modes_before": nm(before), "null_modes_at": nm(self.after), "null_modes_during": nm(after),
             "null_loops_before": loops(before), "null_loops_at": loops(self.after), "null_loops_during": loops(after),
+            # the generic framework's DOFs (pebble game) and the null modes beyond them, at Table IV's times
+            **{f"{name}_{when}": count(p, name) for name in ("pebble_dof", "friction_null_modes")
+               for when, p in (("before", before), ("at", self.after), ("during", after))},
             "circuits": _circuit_counts(self.circuits),
             "circuits_initial": _circuit_counts(self.circuits_initial),
             "nf_dot_nv": num(self.before.nf_dot_nv if self.before else math.nan),

@@ -8,7 +8,11 @@ v_th k v_th / v_th v_th, k_micro, k_macro, Delta), the hyperstaticity
 ``spectrum=True`` it also finds the null space of k and splits it into
 trivial, rotational and nontrivial modes (Sec. V B); the nontrivial basis
 is kept, expanded to the full ``3 N + 4`` coordinates, so that velocities
-of later states can be compared with it (Fig. 13).
+of later states can be compared with it (Fig. 13). Beside the spectrum, the
+pebble game (:mod:`granfail.mechanics.pebble`) counts the degrees of freedom
+of the generic framework on the same network; the null dimension beyond
+that count is the number of friction-induced null modes, which come from
+the Coulomb coupling and the force magnitudes rather than from the topology.
 
 Velocities are the DEM's own (``v_x, v_y, r omega`` per grain, then the
 wall velocities), restricted to the DOFs of k.
@@ -41,6 +45,7 @@ from ..mechanics.modes import classify_null_modes, full_velocity, load_rate_vect
 from ..params import SceneParams
 from ..dem.protocols import LoadingProtocol
 from ..dem.scene import State
+from ..mechanics.pebble import count_network
 from ..mechanics.stiffness import NoContactsError, Stiffness, assemble, assemble_coo, dof_map, hyperstaticity
 
 __all__ = ["Probe", "probe_state", "quasistatic_ratio", "uses_solvers", "PROBE_LAPACK_MAX_DOFS", "load_rate_at", "overlap_with",
@@ -58,8 +63,8 @@ class Probe:
 
     ``ok`` is False when the state has nothing to analyse (no force-bearing
     contact, or a loaded wall without contact); ``why`` says which, and the
-    measures are NaN. ``null_nontrivial``/``null_total``/``null_loops`` are None unless
-    the probe computed the spectrum; ``nontrivial_full`` is then the
+    measures are NaN. ``null_nontrivial``/``null_total``/``null_loops``, ``pebble_dof`` and
+    ``friction_null_modes`` are None unless the probe computed the spectrum; ``nontrivial_full`` is then the
     orthonormal nontrivial null basis in full coordinates.
     """
 
@@ -94,6 +99,8 @@ class Probe:
     null_total: int | None = None
     null_nontrivial: int | None = None
     null_loops: int | None = None     # rotation-only mechanisms (Fig. 5's loops), the "rotational" class
+    pebble_dof: int | None = None     # DOFs of the generic framework (pebble game), with the spectrum
+    friction_null_modes: int | None = None   # null_total - pebble_dof: null modes the topology does not give
     sigma_min: float = math.nan
     nontrivial_full: np.ndarray | None = field(default=None, repr=False)
     vth_full: np.ndarray | None = field(default=None, repr=False)  # v_th (Eq. 19), full layout, with the spectrum
@@ -107,7 +114,8 @@ class Probe:
     SCALARS = ("time", "step", "n_dofs", "n_rattlers", "n_contacts", "n_sliding", "sliding_fraction", "H",
                "H_numeric", "ekin", "ekin_dofs", "vkv_over_vv", "vktotv_over_vv", "vthkvth_over_vthvth",
                "vthktotvth_over_vthvth", "k_micro", "k_macro", "delta", "nf_dot_nv", "v_along_vth", "cos_v_vth",
-               "imbalance", "load", "vkv", "geometric", "null_total", "null_nontrivial", "null_loops", "sigma_min")
+               "imbalance", "load", "vkv", "geometric", "null_total", "null_nontrivial", "null_loops", "pebble_dof",
+               "friction_null_modes", "sigma_min")
 
 
 def load_rate_at(params: SceneParams, protocol: LoadingProtocol, t_loading: float) -> float:
@@ -270,6 +278,8 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
         c = modes.counts
         pr.null_total, pr.null_nontrivial = int(c["total"]), int(c["nontrivial"])
         pr.null_loops = int(c["rotational"])
+        pr.pebble_dof = int(count_network(net, dofs).dof)
+        pr.friction_null_modes = pr.null_total - pr.pebble_dof
         pr.nontrivial_full = dofs.expand(modes.nontrivial)
         pr.vth_full = dofs.expand(np.asarray(vth, dtype=float))
         pr.dof_index = dofs.full_index.copy()
