@@ -12,7 +12,7 @@ DEB_SLEPC=/usr/lib/slepcdir/slepc3.18/x86_64-linux-gnu-real
 
 say() { printf 'setup: %s\n' "$*" >&2; }
 core_ok() { "$1" -c 'import petsc4py, slepc4py, mpi4py, numpy; from petsc4py import PETSc; from slepc4py import SLEPc' >/dev/null 2>&1; }
-stamp_of() { cat pyproject.toml setup.py src/granfail/dem/_dem_kernel.c src/granfail/dem/_dem_kernel.h src/granfail/dem/_dem.pyx | sha1sum | cut -d' ' -f1; }
+stamp_of() { cat pyproject.toml setup.py src/granfail/dem/_dem_kernel.c src/granfail/dem/_dem_kernel.h src/granfail/dem/_dem_internal.h src/granfail/dem/_dem_threads.c src/granfail/dem/_dem.pyx | sha1sum | cut -d' ' -f1; }
 
 # fast path: the venv exists, imports work, and the kernel was built from these sources
 if [ -x "$VENV/bin/python" ] && [ -f "$VENV/.granfail-stamp" ] && [ "$(cat "$VENV/.granfail-stamp")" = "$(stamp_of)" ] \

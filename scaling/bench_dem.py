@@ -29,13 +29,14 @@ TARGETS = {16: ("us_per_step", 1.5, "<="), 4096: ("particle_steps_per_s", 1.5e7,
            65536: ("particle_steps_per_s", 1.3e7, ">=")}
 
 
-def time_stepping(n: int, seed: int = 1, repeat: int = 5, block_seconds: float = 0.5, cache: str | None = None):
+def time_stepping(n: int, seed: int = 1, repeat: int = 5, block_seconds: float = 0.5, cache: str | None = None,
+                  threads: int = 1):
     from granfail.dem.kernel import Stepper
     from granfail.study.packings import benchmark_packing
     from granfail.dem.protocols import LoadingProtocol, loading_kernel_params
 
     state, params, prec = benchmark_packing(n, seed, "prepared", cache)
-    kp = loading_kernel_params(params, LoadingProtocol(), state.time)
+    kp = loading_kernel_params(params, LoadingProtocol(), state.time).replace(threads=threads)
     stepper = Stepper(state, kp)
     # calibrate the block length so each timed block lasts about block_seconds
     t = time.perf_counter()

@@ -6,9 +6,10 @@ import os
 import time
 from dataclasses import dataclass, field
 
-from .params import ParameterError, SceneParams, check_type, estimated_memory, scene_params_from_mapping
+from .params import ParameterError, SceneParams, check_int, check_type, estimated_memory, scene_params_from_mapping
 from .dem.protocols import (Interrupted, LoadingProtocol, LoadInterrupted, LoadResult, PreparationProtocol,
                         PreparationReport, load, prepare)
+from .dem.kernel import openmp_kernel
 from .trigger.faults import AnalysisFailed
 from .io.jsonio import JSONTargetError
 from .io.checksums import RunFileError
@@ -20,7 +21,7 @@ from .io.config import loading_protocol_from_dict
 from .trigger.analysis import TriggerOptions, TriggerReport, analyze_run
 from .trigger.group import collective
 
-__all__ = ["Scene", "RunOutcome", "run_to_folder", "resume_run", "trigger_run", "check_trigger_target",
+__all__ = ["Scene", "RunOutcome", "check_threads", "run_to_folder", "resume_run", "trigger_run", "check_trigger_target",
            "check_memory", "SUMMARY_NAME", "TRIGGER_NAME", "TriggerOptions", "TriggerReport", "AnalysisFailed"]
 
 SUMMARY_NAME = "summary.json"
@@ -147,9 +148,18 @@ def _with_trigger(outcome: "RunOutcome", trigger: TriggerOptions | None, progres
     return outcome
 
 
+def check_threads(threads) -> None:
+    """Refuse, with one line, a thread count that is not a positive integer, or
+    several threads in a kernel built without OpenMP."""
+    check_int("threads", threads, minimum=1)
+    if threads > 1 and not openmp_kernel():
+        raise ParameterError(f"threads={threads}: the DEM kernel was built without OpenMP (one thread only)")
+
+
 def run_to_folder(params: SceneParams, preparation: PreparationProtocol, loading: LoadingProtocol, out: str,
                   overwrite: bool = False, progress=None, prep_progress=None, interrupt=None,
-                  trigger: TriggerOptions | None = TriggerOptions(), trigger_progress=None) -> RunOutcome:
+                  trigger: TriggerOptions | None = TriggerOptions(), trigger_progress=None,
+                  threads: int = 1) -> RunOutcome:
     """Prepare and load one packing into ``out/run.h5`` and ``out/summary.json``,
     then (unless ``trigger`` is None) analyse its trigger into
     ``out/trigger.json`` and the summary (:func:`trigger_run`).
@@ -162,11 +172,13 @@ def run_to_folder(params: SceneParams, preparation: PreparationProtocol, loading
     each probe of the trigger analysis too: an analysis that is interrupted
     or fails raises TriggerInterrupted or AnalysisFailed once the run is
     complete and written (run.h5 and summary.json are kept;
-    :func:`trigger_run` redoes the analysis).
+    :func:`trigger_run` redoes the analysis). ``threads``: threads of the DEM's
+    stepping loop (:func:`check_threads`; the run is bitwise the same for any number).
     """
     check_type("params", params, SceneParams)
     check_type("preparation", preparation, PreparationProtocol)
     check_type("loading", loading, LoadingProtocol)
+    check_threads(threads)
     t_wall = time.perf_counter()
     check_memory(params)
     os.makedirs(out, exist_ok=True)
@@ -177,9 +189,10 @@ def run_to_folder(params: SceneParams, preparation: PreparationProtocol, loading
     try:
         if os.path.exists(summary_path):
             os.unlink(summary_path)  # it described the run just replaced
-        state, report = prepare(params, preparation, progress=prep_progress, interrupt=interrupt)
+        state, report = prepare(params, preparation, progress=prep_progress, interrupt=interrupt, threads=threads)
         writer.set_attrs(preparation=report.to_dict(), loading=loading.to_dict())
-        result = load(state, params, loading, recorder=writer, progress=progress, interrupt=interrupt)
+        result = load(state, params, loading, recorder=writer, progress=progress, interrupt=interrupt,
+                      threads=threads)
         complete = True
     finally:
         if not complete:
@@ -190,14 +203,15 @@ def run_to_folder(params: SceneParams, preparation: PreparationProtocol, loading
 
 
 def resume_run(path: str, progress=None, interrupt=None, trigger: TriggerOptions | None = TriggerOptions(),
-               trigger_progress=None) -> RunOutcome:
+               trigger_progress=None, threads: int = 1) -> RunOutcome:
     """Continue an unfinished run (its folder or run file) from its last
     checkpoint, in place; the outcome is the uninterrupted run's, trigger
     analysis included (unless ``trigger`` is None). A finished run is left
     as it is (``result`` None); if it was never analysed, its trigger is. A
     summary.json that is not a summary, a damaged run file or checkpoint
     are refused (RunFileError) before any work; the analysis is
-    interrupted or fails as in :func:`run_to_folder`."""
+    interrupted or fails as in :func:`run_to_folder`; ``threads`` as there."""
+    check_threads(threads)
     t_wall = time.perf_counter()
     run_path = resolve_run_path(path)
     seg = segments_dir(run_path)
@@ -238,7 +252,8 @@ def resume_run(path: str, progress=None, interrupt=None, trigger: TriggerOptions
         with RunFile(run_path, prefer_segments=True) as rf:
             ck = rf.latest_checkpoint()
             proto = loading_protocol_from_dict(rf.meta.get("loading"))
-        result = load(ck.state, params, proto, recorder=writer, progress=progress, interrupt=interrupt, resume=ck)
+        result = load(ck.state, params, proto, recorder=writer, progress=progress, interrupt=interrupt, resume=ck,
+                      threads=threads)
         complete = True
     finally:
         if not complete:

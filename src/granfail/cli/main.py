@@ -234,11 +234,12 @@ def _analysis_stopped(command: str, run: str, e: Exception, stop) -> int:
 
 
 def cmd_run(args) -> int:
-    from ..api import check_memory, run_to_folder
+    from ..api import check_memory, check_threads, run_to_folder
     from ..trigger.faults import AnalysisFailed
     from ..dem.protocols import Interrupted, LoadInterrupted
     from ..trigger.options import TriggerInterrupted
     params, prep, loading = build_config(args)
+    check_threads(args.threads)
     check_memory(params)
     check_json_target(args.json)
     out = args.out
@@ -259,7 +260,7 @@ def cmd_run(args) -> int:
         try:
             outcome = run_to_folder(params, prep, loading, out, overwrite=args.overwrite,
                                     progress=bar, prep_progress=pprog, interrupt=stop,
-                                    trigger=_trigger_options(args))
+                                    trigger=_trigger_options(args), threads=args.threads)
         except LoadInterrupted as e:
             bar.close()
             print(f"granfail run: stopped by signal {stop.signal}; checkpoint at loading time "
@@ -284,16 +285,18 @@ def cmd_resume(args) -> int:
     """Continue an unfinished run (killed, or stopped by SIGTERM or Ctrl-C) in
     place, from its last checkpoint; the result is the uninterrupted run's. A
     finished run is reported as finished and left as it is."""
-    from ..api import resume_run
+    from ..api import check_threads, resume_run
     from ..trigger.faults import AnalysisFailed
     from ..dem.protocols import LoadInterrupted
     from ..trigger.options import TriggerInterrupted
+    check_threads(args.threads)
     check_json_target(args.json)
     t0 = time.perf_counter()
     bar = LoadBar(args.quiet, "resume")
     with StopRequest() as stop:
         try:
-            outcome = resume_run(args.run, progress=bar, interrupt=stop, trigger=_trigger_options(args))
+            outcome = resume_run(args.run, progress=bar, interrupt=stop, trigger=_trigger_options(args),
+                                 threads=args.threads)
         except LoadInterrupted as e:
             bar.close()
             print(f"granfail resume: stopped by signal {stop.signal}; checkpoint at loading time "
@@ -387,6 +390,8 @@ def build_parser():
     r.add_argument("--t-max", type=float, help="longest loading time (shorthand for --set loading.t_max=T)")
     r.add_argument("--tail", type=float, help="loading time kept after a failure (--set loading.tail=T)")
     r.add_argument("--overwrite", action="store_true", help="replace a run (finished or not) in --out")
+    r.add_argument("--threads", type=int, default=1, metavar="T",
+                   help="threads of the DEM (default 1; the run is bitwise the same for any number)")
     r.add_argument("--quiet", action="store_true", help="no progress output")
     r.add_argument("--no-plot", action="store_true", help="do not draw run.png")
     r.add_argument("--no-trigger", action="store_true", help="skip the trigger analysis (granfail trigger does "
@@ -397,6 +402,8 @@ def build_parser():
     rs = sub.add_parser("resume", help="continue an interrupted run from its last checkpoint",
                         description=cmd_resume.__doc__)
     rs.add_argument("run", metavar="RUN", help="run folder (or its run.h5)")
+    rs.add_argument("--threads", type=int, default=1, metavar="T",
+                    help="threads of the DEM (default 1; the run is bitwise the same for any number)")
     rs.add_argument("--quiet", action="store_true", help="no progress output")
     rs.add_argument("--no-plot", action="store_true", help="do not draw run.png")
     rs.add_argument("--no-trigger", action="store_true", help="skip the trigger analysis")

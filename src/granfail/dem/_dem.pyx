@@ -21,6 +21,7 @@ cdef extern from "_dem_kernel.h":
         double wall_rate[4]
         double wall_t_start[4]
         double wall_t_smooth[4]
+        int threads
     ctypedef struct gf_sys:
         int n
         const double *radius
@@ -68,6 +69,12 @@ cdef extern from "_dem_kernel.h":
     int gf_set_pair(gf_nlist *nl, int i, int j, double xi, int status, double fn, double ft)
     int gf_set_wall(gf_nlist *nl, int g, int w, int status, double fn)
     double gf_wall_applied_force(const gf_params *p, int w, double t)
+    int gf_openmp()
+
+
+def openmp():
+    """True when the kernel was built with OpenMP."""
+    return gf_openmp() == 1
 
 
 cdef void fill_params(gf_params *c, object p) except *:
@@ -77,6 +84,7 @@ cdef void fill_params(gf_params *c, object p) except *:
     c.record_events = 1 if p.record_events else 0
     c.dt = p.dt; c.skin = p.skin
     c.damping_mode = p.damping_mode; c.damping_rate = p.damping_rate
+    c.threads = p.threads
     for w in range(4):
         c.wall_f0[w] = p.wall_f0[w]
         c.wall_rate[w] = p.wall_rate[w]

@@ -14,7 +14,7 @@
  * F_n n + F_t t and torque -(X/R) r_i F_t; grain j the opposite force and the
  * same-sign torque -(X/R) r_j F_t.
  */
-#include "_dem_kernel.h"
+#include "_dem_internal.h"
 
 #include <math.h>
 #include <stdlib.h>
@@ -38,6 +38,7 @@ void gf_nlist_free(gf_nlist *nl) {
     free(nl->pi); free(nl->pj); free(nl->xi); free(nl->fn); free(nl->ft); free(nl->status);
     free(nl->wg); free(nl->ww); free(nl->wstatus); free(nl->wfn); free(nl->ref_pos);
     free(nl->ev_step); free(nl->ev_time); free(nl->ev_i); free(nl->ev_j); free(nl->ev_old); free(nl->ev_new);
+    gf_work_free(nl->work);
     memset(nl, 0, sizeof(*nl));
 }
 
@@ -62,7 +63,7 @@ static int reserve_walls(gf_nlist *nl, int need) {
     return 0;
 }
 
-static int push_event(gf_nlist *nl, int64_t step, double time, int i, int j, int old, int new_) {
+int gf_push_event(gf_nlist *nl, int64_t step, double time, int i, int j, int old, int new_) {
     if (nl->n_events >= nl->cap_events) {
         int cap = 2 * nl->cap_events + 64;
         if (grow((void **)&nl->ev_step, cap, sizeof(int64_t)) || grow((void **)&nl->ev_time, cap, sizeof(double)) ||
@@ -76,16 +77,6 @@ static int push_event(gf_nlist *nl, int64_t step, double time, int i, int j, int
     nl->ev_i[k] = i; nl->ev_j[k] = j;
     nl->ev_old[k] = (int8_t)old; nl->ev_new[k] = (int8_t)new_;
     return 0;
-}
-
-/* distance from grain centre to wall w, measured into the box */
-static inline double wall_gap(const double *x, const double *wp, int w) {
-    switch (w) {
-        case 0: return x[0] - wp[0];
-        case 1: return wp[1] - x[0];
-        case 2: return x[1] - wp[2];
-        default: return wp[3] - x[1];
-    }
 }
 
 int gf_build(gf_nlist *nl, const gf_sys *s, const gf_params *p) {
@@ -216,7 +207,7 @@ int gf_build(gf_nlist *nl, const gf_sys *s, const gf_params *p) {
         int a = 0;
         for (int i = 0; i < n; i++) {
             for (int w = 0; w < 4; w++) {
-                if (wall_gap(x + 2 * i, s->wall_pos, w) - r[i] >= p->skin) continue;
+                if (gf_wall_gap(x + 2 * i, s->wall_pos, w) - r[i] >= p->skin) continue;
                 if (reserve_walls(nl, mw + 1)) { free(og); free(ow); free(os); free(of); goto fail; }
                 nl->wg[mw] = i; nl->ww[mw] = (int8_t)w; nl->wstatus[mw] = GF_OPEN; nl->wfn[mw] = 0.0;
                 while (a < old && (og[a] < i || (og[a] == i && ow[a] < w))) a++;
@@ -247,18 +238,16 @@ double gf_wall_applied_force(const gf_params *p, int w, double t) {
     return p->wall_f0[w] + p->wall_rate[w] * ramp;
 }
 
-static inline int sliding_status(double ft) { return ft > 0.0 ? GF_SLIDING_POS : GF_SLIDING_NEG; }
-
 /* One body for every mode; the dispatcher below instantiates it with the
    mode as a compile-time constant so the hot stepping path carries no
-   branches for the frozen-status (finite-difference) and frictionless modes. */
+   branches for the frozen-status (finite-difference) and frictionless modes.
+   Each grain receives its pair forces in the order of the pair list, then
+   its wall forces: the order _dem_threads.c reproduces. */
 static inline __attribute__((always_inline)) int forces_impl(gf_nlist *nl, const gf_sys *s, const gf_params *p,
                                                               const int freeze, const int friction,
                                                               const int zero_first, const int store) {
     const int n = s->n;
-    const double *x = s->pos, *v = s->vel, *r = s->radius, *om = s->omega;
     double *f = s->force, *tq = s->torque;
-    const double kn = p->kn, kt = p->kt, gn = p->gamma_n, gt = p->gamma_t, mu = p->mu, dt = p->dt;
     const int rec = p->record_events && !freeze;
     const int64_t step = *s->step;
     const double time = *s->time;
@@ -266,116 +255,22 @@ static inline __attribute__((always_inline)) int forces_impl(gf_nlist *nl, const
         memset(f, 0, (size_t)(2 * n) * sizeof(double));
         memset(tq, 0, (size_t)n * sizeof(double));
     }
-    double wf[4] = {0.0, 0.0, 0.0, 0.0};
-
     const int np = nl->n_pairs;
     const int32_t *PI = nl->pi, *PJ = nl->pj;
-    double *XI = nl->xi, *FN = nl->fn, *FT = nl->ft;
-    int8_t *ST = nl->status;
+    const gf_pairs q = gf_pairs_of(nl, s, p);
     for (int k = 0; k < np; k++) {
+        double c[4];
+        int ev_old, ev_new;
+        const int carries = gf_pair_force(q, k, freeze, friction, store, c, &ev_old, &ev_new);
         const int i = PI[k], j = PJ[k];
-        const double dx = x[2 * i] - x[2 * j], dy = x[2 * i + 1] - x[2 * j + 1];
-        const double R = r[i] + r[j];
-        const double d2 = dx * dx + dy * dy;
-        const int old = ST[k];
-        if (d2 >= R * R && !(freeze && old != GF_OPEN)) {
-            if (old != GF_OPEN) {
-                if (rec && push_event(nl, step, time, i, j, old, GF_OPEN)) return -1;
-                ST[k] = GF_OPEN; XI[k] = 0.0; FN[k] = 0.0; FT[k] = 0.0;
-            }
-            continue;
-        }
-        if (freeze && old == GF_OPEN) continue;
-        const double X = sqrt(d2), inv = 1.0 / X;
-        const double nx = dx * inv, ny = dy * inv; /* t = (-ny, nx) */
-        const double lever = X / R;
-        const double vx = v[2 * i] - v[2 * j], vy = v[2 * i + 1] - v[2 * j + 1];
-        const double vn = nx * vx + ny * vy;
-        const double vt = -ny * vx + nx * vy - lever * (r[i] * om[i] + r[j] * om[j]);
-        double fn = kn * (R - X) - gn * vn;
-        if (fn < 0.0) fn = 0.0;
-        double ft = 0.0, xi = XI[k];
-        int st;
-        if (freeze) {
-            st = old;
-            if (old == GF_STICKING) { xi += vt * dt; ft = -kt * xi - gt * vt; }
-            else if (old == GF_SLIDING_POS) { ft = mu * fn; xi = -(ft + gt * vt) / kt; }
-            else if (old == GF_SLIDING_NEG) { ft = -mu * fn; xi = -(ft + gt * vt) / kt; }
-            else xi = 0.0;
-        } else if (friction) {
-            xi += vt * dt;
-            ft = -kt * xi - gt * vt;
-            const double cap = mu * fn;
-            if (fabs(ft) > cap) {
-                ft = ft > 0.0 ? cap : -cap;
-                xi = -(ft + gt * vt) / kt; /* the spring stays on the Coulomb cone */
-                st = sliding_status(ft);
-            } else {
-                st = GF_STICKING;
-            }
-        } else {
-            xi = 0.0;
-            st = GF_FRICTIONLESS;
-        }
-        if (st != old) {
-            if (rec && push_event(nl, step, time, i, j, old, st)) return -1;
-            ST[k] = (int8_t)st;
-        }
-        XI[k] = xi;
-        if (store) { FN[k] = fn; FT[k] = ft; } /* only read back after a run */
-        const double fx = fn * nx - ft * ny, fy = fn * ny + ft * nx;
-        f[2 * i] += fx; f[2 * i + 1] += fy;
-        f[2 * j] -= fx; f[2 * j + 1] -= fy;
-        tq[i] -= lever * r[i] * ft;
-        tq[j] -= lever * r[j] * ft;
+        if (ev_old >= 0 && rec && gf_push_event(nl, step, time, i, j, ev_old, ev_new)) return -1;
+        if (!carries) continue;
+        f[2 * i] += c[0]; f[2 * i + 1] += c[1];
+        f[2 * j] -= c[0]; f[2 * j + 1] -= c[1];
+        tq[i] -= c[2];
+        tq[j] -= c[3];
     }
-
-    const double *wp = s->wall_pos, *wv = s->wall_vel;
-    const int nw = nl->n_wall;
-    for (int k = 0; k < nw; k++) {
-        const int i = nl->wg[k], w = nl->ww[k], old = nl->wstatus[k];
-        const double delta = r[i] - wall_gap(x + 2 * i, wp, w);
-        if ((delta <= 0.0 && !(freeze && old != GF_OPEN)) || (freeze && old == GF_OPEN)) {
-            if (old != GF_OPEN && !freeze) {
-                if (rec && push_event(nl, step, time, i, -(w + 1), old, GF_OPEN)) return -1;
-                nl->wstatus[k] = GF_OPEN;
-            }
-            nl->wfn[k] = 0.0;
-            continue;
-        }
-        /* inward normal of wall w, and the rate of closing of the gap */
-        const int axis = w >> 1;
-        const double sgn = (w & 1) ? -1.0 : 1.0;
-        const double vn = sgn * (v[2 * i + axis] - wv[w]);
-        double fn = kn * delta - gn * vn;
-        if (fn < 0.0) fn = 0.0;
-        if (old != GF_FRICTIONLESS && !freeze) {
-            if (rec && push_event(nl, step, time, i, -(w + 1), old, GF_FRICTIONLESS)) return -1;
-            nl->wstatus[k] = GF_FRICTIONLESS;
-        }
-        if (store) nl->wfn[k] = fn;
-        f[2 * i + axis] += sgn * fn;
-        wf[w] -= sgn * fn;
-    }
-    for (int w = 0; w < 4; w++) {
-        const double sgn = (w & 1) ? -1.0 : 1.0;
-        s->wall_force[w] = wf[w] + sgn * gf_wall_applied_force(p, w, time);
-    }
-
-    if (p->damping_mode == GF_DAMP_CENTRE_OF_MASS) {
-        double px = 0.0, py = 0.0, mt = 0.0;
-        for (int i = 0; i < n; i++) { px += s->mass[i] * v[2 * i]; py += s->mass[i] * v[2 * i + 1]; mt += s->mass[i]; }
-        const double ux = px / mt, uy = py / mt, c = p->damping_rate;
-        for (int i = 0; i < n; i++) { f[2 * i] -= c * s->mass[i] * ux; f[2 * i + 1] -= c * s->mass[i] * uy; }
-    } else if (p->damping_mode == GF_DAMP_GRAINS) {
-        const double c = p->damping_rate;
-        for (int i = 0; i < n; i++) {
-            f[2 * i] -= c * s->mass[i] * v[2 * i];
-            f[2 * i + 1] -= c * s->mass[i] * v[2 * i + 1];
-            tq[i] -= c * s->inertia[i] * om[i];
-        }
-    }
-    return 0;
+    return gf_wall_and_damping_forces(nl, s, p, freeze, store);
 }
 
 int gf_forces(gf_nlist *nl, const gf_sys *s, const gf_params *p) {
@@ -386,19 +281,28 @@ int gf_forces(gf_nlist *nl, const gf_sys *s, const gf_params *p) {
 
 /* the stepping path: forces already zeroed, never frozen */
 static int forces_step(gf_nlist *nl, const gf_sys *s, const gf_params *p, int store) {
+    if (p->threads > 1) return gf_forces_threaded(nl, s, p, p->friction, store);
     if (p->friction) return forces_impl(nl, s, p, 0, 1, 0, store);
     return forces_impl(nl, s, p, 0, 0, 0, store);
 }
 
-static inline void kick(gf_sys *s, const double *inv_m, const double *inv_I, double h) {
+GF_INLINE void kick_one(double *v, double *om, const double *f, const double *tq, const double *inv_m,
+                        const double *inv_I, double h, int i) {
+    const double a = h * inv_m[i];
+    v[2 * i] += a * f[2 * i];
+    v[2 * i + 1] += a * f[2 * i + 1];
+    om[i] += h * inv_I[i] * tq[i];
+}
+
+static inline void kick(gf_sys *s, const double *inv_m, const double *inv_I, double h, int threads) {
     const int n = s->n;
     double *v = s->vel, *om = s->omega;
     const double *f = s->force, *tq = s->torque;
-    for (int i = 0; i < n; i++) {
-        const double a = h * inv_m[i];
-        v[2 * i] += a * f[2 * i];
-        v[2 * i + 1] += a * f[2 * i + 1];
-        om[i] += h * inv_I[i] * tq[i];
+    if (threads > 1) {
+#pragma omp parallel for schedule(static) num_threads(threads)
+        for (int i = 0; i < n; i++) kick_one(v, om, f, tq, inv_m, inv_I, h, i);
+    } else {
+        for (int i = 0; i < n; i++) kick_one(v, om, f, tq, inv_m, inv_I, h, i);
     }
 }
 
@@ -412,27 +316,43 @@ static inline void kick_walls(gf_sys *s, double h) {
    of the force accumulators. Fusing the passes saves memory traffic; each
    element still sees exactly the operations, in the order, of separate
    loops, so results are bitwise those of the unfused scheme whatever the
-   chunk boundaries. Returns the squared largest displacement. */
-static inline __attribute__((always_inline)) double kick_drift(gf_sys *s, const gf_nlist *nl, const double *inv_m,
-                                                                const double *inv_I, double h, double dt,
-                                                                const int close_previous) {
+   chunk boundaries. kick_drift_one does element i and returns its squared
+   displacement; kick_drift returns the largest. */
+GF_INLINE double kick_drift_one(double *x, double *v, double *th, double *om, double *f, double *tq,
+                                const double *x0, const double *inv_m, const double *inv_I, double h, double dt,
+                                const int close_previous, int i) {
+    const double a = h * inv_m[i], b = h * inv_I[i];
+    double vx = v[2 * i], vy = v[2 * i + 1], w = om[i];
+    const double fx = f[2 * i], fy = f[2 * i + 1], t = tq[i];
+    if (close_previous) { vx += a * fx; vy += a * fy; w += b * t; }
+    vx += a * fx; vy += a * fy; w += b * t;
+    v[2 * i] = vx; v[2 * i + 1] = vy; om[i] = w;
+    const double px = x[2 * i] + dt * vx, py = x[2 * i + 1] + dt * vy;
+    x[2 * i] = px; x[2 * i + 1] = py;
+    th[i] += dt * w;
+    f[2 * i] = 0.0; f[2 * i + 1] = 0.0; tq[i] = 0.0;
+    const double dx = px - x0[2 * i], dy = py - x0[2 * i + 1];
+    return dx * dx + dy * dy;
+}
+
+GF_INLINE double kick_drift(gf_sys *s, const gf_nlist *nl, const double *inv_m, const double *inv_I, double h,
+                            double dt, const int close_previous, int threads) {
     const int n = s->n;
     double *x = s->pos, *v = s->vel, *th = s->theta, *om = s->omega, *f = s->force, *tq = s->torque;
     const double *x0 = nl->ref_pos;
     double dmax = 0.0;
-    for (int i = 0; i < n; i++) {
-        const double a = h * inv_m[i], b = h * inv_I[i];
-        double vx = v[2 * i], vy = v[2 * i + 1], w = om[i];
-        const double fx = f[2 * i], fy = f[2 * i + 1], t = tq[i];
-        if (close_previous) { vx += a * fx; vy += a * fy; w += b * t; }
-        vx += a * fx; vy += a * fy; w += b * t;
-        v[2 * i] = vx; v[2 * i + 1] = vy; om[i] = w;
-        const double px = x[2 * i] + dt * vx, py = x[2 * i + 1] + dt * vy;
-        x[2 * i] = px; x[2 * i + 1] = py;
-        th[i] += dt * w;
-        f[2 * i] = 0.0; f[2 * i + 1] = 0.0; tq[i] = 0.0;
-        const double dx = px - x0[2 * i], dy = py - x0[2 * i + 1], d = dx * dx + dy * dy;
-        dmax = d > dmax ? d : dmax;
+    if (threads > 1) {
+        /* each element is independent; the largest displacement is a max, exact in any order */
+#pragma omp parallel for schedule(static) num_threads(threads) reduction(max : dmax)
+        for (int i = 0; i < n; i++) {
+            const double d = kick_drift_one(x, v, th, om, f, tq, x0, inv_m, inv_I, h, dt, close_previous, i);
+            dmax = d > dmax ? d : dmax;
+        }
+    } else {
+        for (int i = 0; i < n; i++) {
+            const double d = kick_drift_one(x, v, th, om, f, tq, x0, inv_m, inv_I, h, dt, close_previous, i);
+            dmax = d > dmax ? d : dmax;
+        }
     }
     return dmax;
 }
@@ -440,6 +360,7 @@ static inline __attribute__((always_inline)) double kick_drift(gf_sys *s, const 
 int64_t gf_run(gf_nlist *nl, gf_sys *s, const gf_params *p, int64_t nsteps, int max_events) {
     const int n = s->n;
     const double dt = p->dt, h = 0.5 * dt;
+    const int threads = p->threads > 1 ? p->threads : 1;
     if (nsteps <= 0) return 0;
     if (!nl->built && gf_build(nl, s, p)) return -1;
     /* reciprocals once per call: divisions would dominate the kicks */
@@ -450,8 +371,8 @@ int64_t gf_run(gf_nlist *nl, gf_sys *s, const gf_params *p, int64_t nsteps, int 
     const double lim = 0.25 * p->skin * p->skin; /* rebuild once anything moved skin/2 */
     int64_t done = 0;
     for (; done < nsteps; done++) {
-        double dmax = done == 0 ? kick_drift(s, nl, inv_m, inv_I, h, dt, 0)
-                                : kick_drift(s, nl, inv_m, inv_I, h, dt, 1);
+        double dmax = done == 0 ? kick_drift(s, nl, inv_m, inv_I, h, dt, 0, threads)
+                                : kick_drift(s, nl, inv_m, inv_I, h, dt, 1, threads);
         if (done > 0) kick_walls(s, h);
         kick_walls(s, h);
         for (int w = 0; w < 4; w++) {
@@ -471,7 +392,7 @@ int64_t gf_run(gf_nlist *nl, gf_sys *s, const gf_params *p, int64_t nsteps, int 
         if (forces_step(nl, s, p, store)) { free(inv_m); return -1; }
         if (nl->n_events >= max_events) { done++; break; }
     }
-    kick(s, inv_m, inv_I, h); /* the closing half kick of the last step */
+    kick(s, inv_m, inv_I, h, threads); /* the closing half kick of the last step */
     kick_walls(s, h);
     free(inv_m);
     return done;

@@ -32,6 +32,9 @@ typedef struct {
        f0[w] + rate[w] * ramp(t - t_start[w]); ramp has a parabolic start of
        duration t_smooth[w], so the force is continuously differentiable. */
     double wall_f0[4], wall_rate[4], wall_t_start[4], wall_t_smooth[4];
+    /* threads of the stepping path (gf_run); 1: the serial loops. Any number
+       gives bitwise the same trajectory (_dem_threads.c). */
+    int threads;
 } gf_params;
 
 typedef struct {
@@ -66,6 +69,8 @@ typedef struct {
     double *ev_time;
     int32_t *ev_i, *ev_j;   /* ev_j = -(w+1) for a wall contact */
     int8_t *ev_old, *ev_new;
+    /* the threaded path's workspace (_dem_threads.c), NULL until first used */
+    struct gf_work *work;
 } gf_nlist;
 
 int gf_nlist_init(gf_nlist *nl, int n);
@@ -84,5 +89,7 @@ int64_t gf_run(gf_nlist *nl, gf_sys *s, const gf_params *p, int64_t nsteps, int 
 int gf_set_pair(gf_nlist *nl, int i, int j, double xi, int status, double fn, double ft);
 int gf_set_wall(gf_nlist *nl, int g, int w, int status, double fn);
 double gf_wall_applied_force(const gf_params *p, int w, double t);
+/* 1 when the kernel was built with OpenMP (threads > 1 then run in parallel) */
+int gf_openmp(void);
 
 #endif

@@ -22,7 +22,7 @@ from .contacts import OPEN, EventLog
 from ..params import ContactLaw, SceneParams
 from .scene import State
 
-__all__ = ["DAMP_NONE", "DAMP_CENTRE_OF_MASS", "DAMP_GRAINS", "KernelParams", "Stepper",
+__all__ = ["DAMP_NONE", "DAMP_CENTRE_OF_MASS", "DAMP_GRAINS", "KernelParams", "Stepper", "openmp_kernel",
            "incremental_forces", "wall_applied_force"]
 
 DAMP_NONE, DAMP_CENTRE_OF_MASS, DAMP_GRAINS = 0, 1, 2
@@ -53,6 +53,7 @@ class KernelParams:
     wall_rate: tuple = (0.0, 0.0, 0.0, 0.0)
     wall_t_start: tuple = (0.0, 0.0, 0.0, 0.0)
     wall_t_smooth: tuple = (0.0, 0.0, 0.0, 0.0)
+    threads: int = 1   # threads of the stepping loop; the trajectory is bitwise the same for any number
 
     @classmethod
     def from_scene(cls, p: SceneParams, **kw) -> "KernelParams":
@@ -62,6 +63,11 @@ class KernelParams:
 
     def replace(self, **kw) -> "KernelParams":
         return replace(self, **kw)
+
+
+def openmp_kernel() -> bool:
+    """True when the compiled kernel runs ``threads > 1`` in parallel (built with OpenMP)."""
+    return _dem.openmp()
 
 
 def wall_applied_force(kp: KernelParams, wall: int, t: float) -> float:

@@ -172,24 +172,27 @@ def _box_area(state: State) -> float:
 
 
 def prepare(params: SceneParams, protocol: PreparationProtocol = PreparationProtocol(),
-            state: State | None = None, progress=None, interrupt=None) -> tuple[State, PreparationReport]:
+            state: State | None = None, progress=None, interrupt=None,
+            threads: int = 1) -> tuple[State, PreparationReport]:
     """Prepare a packing (Sec. II D) from ``initial_state(params)``.
 
     Returns the state (friction switched on, ready for :func:`load`) and a
     :class:`PreparationReport`. ``progress``, if given, is called with the
     number of steps done after each chunk; ``interrupt``, if given, is asked
     after each chunk whether to stop (:class:`PreparationInterrupted`).
-    A wrong type of ``params``, ``protocol`` or ``state`` is a
+    ``threads``: threads of the stepping loop (the packing is bitwise the same
+    for any number). A wrong type of ``params``, ``protocol`` or ``state`` is a
     :class:`~granfail.params.ParameterTypeError` (a TypeError) naming it.
     """
     check_type("params", params, SceneParams)
     check_type("protocol", protocol, PreparationProtocol)
+    check_int("threads", threads, minimum=1)
     if state is not None:
         check_type("state", state, State)
     t0 = _time.perf_counter()
     state = initial_state(params) if state is None else state
     dt = params.time_step
-    base = dict(friction=False, record_events=protocol.record_events, **_constant_walls(params.f0))
+    base = dict(friction=False, record_events=protocol.record_events, threads=threads, **_constant_walls(params.f0))
     c1, c2 = protocol.stage_rates()
     kp1 = KernelParams.from_scene(params, damping_mode=DAMP_CENTRE_OF_MASS, damping_rate=c1, **base)
     kp2 = kp1.replace(damping_mode=DAMP_GRAINS, damping_rate=c2)
@@ -353,7 +356,7 @@ def loading_force(params: SceneParams, protocol: LoadingProtocol, t_loading: flo
 
 def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingProtocol(),
          recorder=None, progress=None, t_start: float | None = None, resume: LoadCheckpoint | None = None,
-         interrupt=None) -> LoadResult:
+         interrupt=None, threads: int = 1) -> LoadResult:
     """Load a prepared packing (Sec. II E) until failure plus ``tail``, or ``t_max``.
 
     ``state`` is advanced in place. ``recorder`` (a
@@ -366,12 +369,14 @@ def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingP
     included. ``progress`` is called with a :class:`LoadProgress` after each
     chunk. ``interrupt``, a callable, is asked after each chunk whether to
     stop: then a checkpoint is written and :class:`LoadInterrupted` raised.
-    A wrong type of ``state``, ``params`` or ``protocol`` is a
+    ``threads``: threads of the stepping loop (the run is bitwise the same for
+    any number). A wrong type of ``state``, ``params`` or ``protocol`` is a
     :class:`~granfail.params.ParameterTypeError` (a TypeError) naming it.
     """
     check_type("state", state, State)
     check_type("params", params, SceneParams)
     check_type("protocol", protocol, LoadingProtocol)
+    check_int("threads", threads, minimum=1)
     t_wall = _time.perf_counter()
     dt = params.time_step
     if resume is not None:
@@ -379,7 +384,7 @@ def load(state: State, params: SceneParams, protocol: LoadingProtocol = LoadingP
             raise ValueError("load(resume=ck) must be given ck.state as the state")
         t_start = resume.t_start
     t0 = state.time if t_start is None else float(t_start)
-    kp = loading_kernel_params(params, protocol, t0)
+    kp = loading_kernel_params(params, protocol, t0).replace(threads=threads)
     stepper = Stepper(state, kp)
     rec_every = max(1, int(round(protocol.record_interval / dt)))
     snap_every = max(rec_every, int(round(protocol.snapshot_interval / dt / rec_every)) * rec_every)
