@@ -809,9 +809,10 @@ def block_modules(arg: str) -> str:
     return table(["module", "what it is"], rows)
 
 
-PROVENANCE_KEYS = ("benchmark", "study", "when", "date", "commit", "host_cpus", "cores", "machine", "python",
-                   "petsc", "ranks", "blas_threads", "blas_coretype", "load_before", "load_average_1min",
-                   "load_after", "repeat", "repeat_large")
+PROVENANCE_KEYS = ("benchmark", "study", "command", "when", "date", "commit", "uncommitted_changes", "host",
+                   "host_cpus", "cores", "machine", "python", "petsc", "ranks", "blas_threads", "blas_coretype",
+                   "load_before", "load_average_1min", "load_after", "load_average_1min_end", "repeat",
+                   "repeat_large")
 
 
 def _facts(d: dict) -> list:
@@ -844,6 +845,22 @@ def block_provenance(arg: str) -> str:
     return table(["result file", "what it records about its making"], rows)
 
 
+def block_threads_table(arg: str) -> str:
+    """The threaded kernel against one thread and against independent runs (scaling/bench_threads.py's JSON)."""
+    with open(os.path.join(ROOT, arg)) as fh:
+        d = json.load(fh)
+    rows = []
+    for r in d["results"]:
+        m, t = r["median"], r["threads"]
+        rows.append((str(r["n"]), str(t), f"{m['single']:.3g}", f"{m['threaded']:.3g}", f"{m['independent']:.3g}",
+                     f"{m['speedup']:.2f}", f"{m['threaded_over_independent']:.2f}",
+                     f">= {r['target_threaded_over_independent']}: "
+                     + ("met" if m["threaded_over_independent"] >= r["target_threaded_over_independent"]
+                        else "not met")))
+    return table(["N", "threads T", "1 thread (grain-steps/s)", "T threads", "T independent 1-thread runs",
+                  "speed-up", "T threads / T independent", "target"], rows)
+
+
 BLOCKS = {
     "scaling-tables": lambda arg: block_scaling("scaling-tables", arg),
     "sizing": lambda arg: block_scaling("sizing", arg),
@@ -852,6 +869,7 @@ BLOCKS = {
     "svd-compare": block_svd_compare,
     "provenance": block_provenance,
     "dem-table": block_dem_table,
+    "threads-table": block_threads_table,
     "packing-table": block_packing_table,
     "modules": block_modules,
 }

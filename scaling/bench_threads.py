@@ -95,10 +95,9 @@ def main(argv=None) -> int:
     from granfail.dem.kernel import openmp_kernel
     if not openmp_kernel():
         ap.error("the DEM kernel was built without OpenMP")
-    doc = {"provenance": provenance("bench_threads.py", argv if argv is not None else sys.argv[1:]),
-           "cores": os.cpu_count(),
-           "results": [measure(n, a.threads, a.repeat, a.block_seconds, a.cache) for n in a.n_list]}
-    doc["provenance"]["load_average_1min_end"] = os.getloadavg()[0]
+    doc = {**provenance("bench_threads.py", argv if argv is not None else sys.argv[1:]), "cores": os.cpu_count()}
+    doc["results"] = [measure(n, a.threads, a.repeat, a.block_seconds, a.cache) for n in a.n_list]
+    doc["load_average_1min_end"] = os.getloadavg()[0]
     emit_json(a.json, doc)
     for r in doc["results"]:
         m = r["median"]
