@@ -861,6 +861,20 @@ def block_threads_table(arg: str) -> str:
                   "speed-up", "T threads / T independent", "target"], rows)
 
 
+def block_harness_table(arg: str) -> str:
+    """The ensemble on two ranks against two independent halves (scaling/bench_ensemble.py's JSON)."""
+    with open(os.path.join(ROOT, arg)) as fh:
+        d = json.load(fh)
+    rows = []
+    for r in d["results"]:
+        m = r["median"]
+        pairs = ", ".join(f"{x['ratio']:.2f}" for x in r["rounds"])
+        rows.append((str(r["n"]), r["seeds"], f"{m['mpirun_2']:.1f}", f"{m['independent_pair']:.1f}",
+                     f"{m['ratio']:.3f} ({pairs})",
+                     f"<= {r['target_ratio']}: " + ("met" if m["ratio"] <= r["target_ratio"] else "not met")))
+    return table(["N", "seeds", "mpirun -n 2 (s)", "independent pair (s)", "ratio: median (pairs)", "target"], rows)
+
+
 BLOCKS = {
     "scaling-tables": lambda arg: block_scaling("scaling-tables", arg),
     "sizing": lambda arg: block_scaling("sizing", arg),
@@ -870,6 +884,7 @@ BLOCKS = {
     "provenance": block_provenance,
     "dem-table": block_dem_table,
     "threads-table": block_threads_table,
+    "harness-table": block_harness_table,
     "packing-table": block_packing_table,
     "modules": block_modules,
 }
