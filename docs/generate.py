@@ -155,6 +155,8 @@ TRIGGER_NOTES = {
     "best_from": "the best fit is searched from this fraction of the total-fit window on",
     "max_baseline_gap": "the creep try doubles the background gap up to this (0: no such try)",
     "burst_window": "the burst try: the creep try with the background over this many time units (0: none)",
+    "dynamics": "find the growing modes of the frozen-status dynamics just before and after the trigger "
+                "(the evidence of the divergence and flutter classes)",
 }
 ONSET_NOTES = {
     "ke_factor": "E_kin over its background that counts as the failure crossing",
@@ -180,6 +182,8 @@ RULES_NOTES = {
                 "before the weak instability) or `paper_literal` (the same tests in the order Sec. V E names them)",
     "divergence_min": "paper rules, null_mode: relative difference of vkv/vv and v_th k v_th / v_th v_th that "
                       "counts as diverging",
+    "dynamic_classes": "a packing rules 1-4 leave unclassified is classed `divergence` or `flutter` when the "
+                       "motion follows a growing mode of the frozen-status dynamics (overlap_min)",
 }
 
 
@@ -253,7 +257,8 @@ SUMMARY_NOTES = {
     "wall_time": "seconds of the last invocation (DEM only)",
     "run_file": "name of the run file",
     "t_trigger": "loading time of the trigger", "R_trigger": "R at the trigger",
-    "trigger_mechanism": "`null_mode`, `instability`, `ambushed` or `unclassified`",
+    "trigger_mechanism": "`null_mode`, `instability`, `ambushed`, the large-packing classes `divergence` and "
+                         "`flutter` (where rules 1-4 leave a packing), or `unclassified`",
     "trigger_reason": "which rule decided, or why none did (and which onset try found the rise)",
     "trigger_status_change": "the net status changes of the trigger: a list of `{i, j, old, new, t}` "
                              "(`j = -(w+1)` for wall w, statuses by name)",
@@ -286,6 +291,32 @@ SUMMARY_NOTES = {
                           "quasi-statically)",
     "v_along_vth_at": "... just after the trigger", "v_along_vth_during": "... at t_trigger + 0.2",
     "cos_v_vth_during": "cosine of v and v_th at t_trigger + 0.2",
+    "dynamic_mechanism": "what the large-packing classes' test says whatever rules 1-4 decided: `divergence`, "
+                         "`flutter` or null (docs/method/trigger.md)",
+    "dynamic_reason": "why it says so, or why neither class fits",
+    "dynamic_overlap": "the largest share of the motion within 0.2 after the trigger in the span of the "
+                       "deciding growing modes",
+    "divergent_modes_before": "real negative eigenvalues of M^-1 k_tot (frozen statuses; trivial motions and "
+                              "gear modes out) just before the trigger",
+    "divergent_modes_at": "... just after the trigger",
+    "flutter_pairs_before": "complex pairs of M^-1 k_tot whose growth beats their damping, just before the "
+                            "trigger",
+    "flutter_pairs_at": "... just after the trigger",
+    "divergence_rate_before": "largest damped exponent of a divergent mode (null without one), just before",
+    "divergence_rate_at": "... just after the trigger",
+    "flutter_rate_before": "largest damped growth of a complex pair (negative: damped; null without a pair), "
+                           "just before",
+    "flutter_rate_at": "... just after the trigger",
+    "growth_over_damping_before": "largest undamped growth over damping rate of a complex pair, just before",
+    "growth_over_damping_at": "... just after the trigger",
+    "compliance_before": "|v_th| / |f_ext_dot| at t_trigger - 0.2 (diverges at a limit point of the "
+                         "quasi-static branch)",
+    "compliance_at": "... just after the trigger", "compliance_during": "... at t_trigger + 0.2",
+    "geometric_cancellation_before": "-v_th k_geo v_th / v_th k v_th at t_trigger - 0.2: the share of the mechanical "
+                                     "stiffness along v_th the geometric one cancels (1: v_th k_tot v_th = 0; null "
+                                     "where v_th k v_th <= 0)",
+    "geometric_cancellation_at": "... just after the trigger",
+    "geometric_cancellation_during": "... at t_trigger + 0.2",
     "trigger_analysis_time": "seconds of the trigger analysis",
     "localisation": "localisation measures (fields in the table below) or null",
 }
@@ -324,6 +355,8 @@ TRIGGER_JSON_NOTES = {
     "probes": "`before`, `after` (just before and after the trigger), `table_before`, `table_during` "
               "(t_trigger -+ 0.2): each a probe (fields below) or null",
     "circuits_detail": "the circuit count just before the trigger, in full",
+    "dynamics": "`before`, `after`: the growing modes of the frozen-status dynamics just before and after "
+                "the trigger (fields below), or null",
     "series": "the probe series around the trigger: one list per probe field, plus `t_rel = t - t_trigger`",
     "budget": "the probes of each fit window (`total_fit`, `best_fit`), as `series`",
     "fine": "the replayed E_kin: `t` (loading time) and `ekin`",
@@ -345,6 +378,18 @@ PROBE_NOTES = {
     "pebble_dof": "degrees of freedom of the generic framework, pebble game (with the spectrum only)",
     "friction_null_modes": "null_total - pebble_dof: null modes the topology does not give (with the spectrum only)",
     "sigma_min": "smallest nonzero singular value of k (with the spectrum only)",
+    "compliance": "|v_th| / |f_ext_dot|",
+}
+DYNAMIC_NOTES = {
+    "ok": "false when the state has nothing to analyse or the eigenvalues could not be computed",
+    "why": "why not", "time": "loading time", "n_dofs": "DOFs of k (rattlers out, walls in)",
+    "n_removed": "motions with exponent 0 taken out: translations, free spins, gear modes",
+    "n_values": "eigenvalues of M^-1 k_tot computed", "complete": "all of them (dense path), else those nearest 0",
+    "n_complex_pairs": "complex pairs among them", "n_divergent": "real negative ones (divergent modes)",
+    "divergence_rate": "largest damped exponent of a divergent mode", "n_flutter": "complex pairs whose damped "
+    "growth is positive", "flutter_rate": "largest damped growth of a complex pair",
+    "growth_over_damping": "largest undamped growth over damping rate of a complex pair",
+    "wall_time": "seconds",
 }
 ONSET_JSON_NOTES = {
     "status": "`ok`, `no-failure` or `no-return`",
@@ -449,6 +494,7 @@ def outputs_page() -> str:
     from granfail.trigger import analysis
     from granfail.trigger import budget
     from granfail.trigger import energy
+    from granfail.trigger import dynamics
     from granfail.trigger import later
     from granfail.trigger import localisation
     from granfail.trigger import onset
@@ -495,6 +541,8 @@ def outputs_page() -> str:
            key_table("trigger.json", trig_only, TRIGGER_JSON_NOTES), "",
            "### A probe (`probes.*`; the columns of `series` and `budget`) (`granfail.trigger.probe.Probe`)\n",
            key_table("probe", probe_keys, PROBE_NOTES, field_comments(probe.Probe)), "",
+           "### `dynamics.before`, `dynamics.after` (`granfail.trigger.dynamics.DynamicProbe`)\n",
+           key_table("dynamics", ["ok", "why", *dynamics.DynamicProbe.SCALARS], DYNAMIC_NOTES), "",
            "### `onset` (`granfail.trigger.onset.Onset`)\n",
            key_table("onset", onset_keys, ONSET_JSON_NOTES), "",
            "### `fits.total_fit`, `fits.best_fit` (`granfail.trigger.energy.GrowthFit`)\n",

@@ -33,7 +33,7 @@ from granfail.trigger.classify import ClassifyCriterion
 from granfail.trigger.options import TriggerOptions
 from provenance import provenance
 
-MECHANISMS = ("ambushed", "null_mode", "instability", "unclassified")
+MECHANISMS = ("ambushed", "null_mode", "instability", "divergence", "flutter", "unclassified")
 #: one threshold of the paper's set changed at a time (--sensitivity)
 VARIANTS = {"divergence_min": (0.25, 0.75), "follow_fraction": (0.3, 0.7), "overlap_min": (0.8, 0.95)}
 
@@ -96,7 +96,7 @@ def markdown(res: dict) -> str:
                   "| rule set | " + " | ".join(MECHANISMS) + " |", "|---|" + "---|" * len(MECHANISMS)]
         if g["paper"]:
             lines.append("| paper's Table II | " + " | ".join(
-                str(g["paper"].get(m, "-")) if m != "unclassified" else "-" for m in MECHANISMS) + " |")
+                str(g["paper"].get(m, "-")) for m in MECHANISMS) + " |")
         for name, row in g["table"].items():
             cells = []
             for m in MECHANISMS:

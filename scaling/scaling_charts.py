@@ -40,6 +40,9 @@ ENSEMBLES = os.path.join(RESULTS, "ensembles")
 
 #: the DEM velocity along v_th in units of v_th at Table IV's three times (granfail.trigger.probe.quasistatic_ratio)
 RATIO_KEYS = ("v_along_vth_before", "v_along_vth_at", "v_along_vth_during")
+#: the measures of the frozen-status dynamics and of the quasi-static branch at the trigger (summary keys)
+DYNAMIC_KEYS = ("growth_over_damping_before", "growth_over_damping_at", "compliance_before", "compliance_at",
+                "geometric_cancellation_before", "geometric_cancellation_at", "geometric_cancellation_during")
 
 #: N of the cluster sizing table
 SIZING_N = (16384, 65536, 262144, 1048576)
@@ -73,9 +76,14 @@ def power_fit(ns, ys) -> dict | None:
             "n_range": [int(min(p[0] for p in pts)), int(max(p[0] for p in pts))]}
 
 
+#: the mechanisms in the order of the charts and tables: the paper's three, the large-packing classes
+#: (granfail.trigger.classify, rules 5 and 6), then the rest
+MECHANISM_ORDER = ("ambushed", "null_mode", "instability", "divergence", "flutter", "unclassified")
+
+
 def gather(folders) -> dict:
     """Everything the charts and tables need, by N (JSON-ready)."""
-    from granfail.study.tables import collect, tabulate
+    from granfail.study.tables import collect, tabulate, wilson_interval
     rep = tabulate(folders)
     summaries, _ = collect(folders)
     by_n: dict[int, list] = {}
@@ -91,11 +99,22 @@ def gather(folders) -> dict:
                "kinds": {r.name: {"count": r.count, "total": r.total, "fraction": r.fraction, "low": r.low,
                                   "high": r.high} for r in g.kinds},
                "null_modes": {r.name: {"mean": r.mean, "sd": r.sd, "used": r.used, "paper": r.paper_mean}
-                              for r in g.null_modes}}
+                              for r in g.null_modes},
+               "dynamic_tested": g.dynamic_tested, "dynamic_by_mechanism": g.dynamic_by_mechanism}
         for key in ("R_trigger", "t_trigger", "beta_total_fit", "beta_best_fit", "beta_theory", "H_initial",
                     *RATIO_KEYS, "cos_v_vth_during"):
             row[key] = _stat(s.get(key) for s in ss)
         # N PR: the number of grains taking part (see granfail.trigger.localisation)
+        for key in DYNAMIC_KEYS:
+            row[key] = _stat(s.get(key) for s in ss)
+        # the share of the packings with a growing mode of each kind just before and after the trigger,
+        # among those whose summary records the dynamics
+        for key in ("divergent_modes_before", "divergent_modes_at", "flutter_pairs_before", "flutter_pairs_at"):
+            vals = [s[key] for s in ss if isinstance(s.get(key), int)]
+            k = sum(1 for v in vals if v > 0)
+            lo, hi = wilson_interval(k, len(vals)) if vals else (None, None)
+            row[f"with_{key}"] = {"count": k, "total": len(vals), "fraction": k / len(vals) if vals else None,
+                                  "low": lo, "high": hi}
         row["grains_in_motion"] = _stat((_loc(s, "pr_motion") or math.nan) * s["n"] for s in ss)
         row["grains_in_mode"] = _stat((_loc(s, "pr_mode") or math.nan) * s["n"] for s in ss)
         row["pr_motion"] = _stat(_loc(s, "pr_motion") for s in ss)
@@ -237,7 +256,7 @@ def _fraction_panel(ax, groups, key, names, title, paper=True):
 def chart_mechanisms(data, path):
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    _fraction_panel(ax, data["groups"], "mechanisms", ("ambushed", "null_mode", "instability", "unclassified"),
+    _fraction_panel(ax, data["groups"], "mechanisms", MECHANISM_ORDER,
                     "Trigger mechanism (Table II extended); squares: paper")
     ax.set_ylabel("fraction of packings (68 % Wilson interval)")
     _save(plt, fig, path)
@@ -345,6 +364,49 @@ def chart_localisation(data, path):
     _save(plt, fig, path)
 
 
+def chart_dynamics(data, path):
+    """The growing modes of the frozen-status dynamics and the quasi-static branch at the trigger against N."""
+    plt = _plt()
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(16, 4.2))
+    g = [x for x in data["groups"] if x["with_divergent_modes_at"]["total"]]
+    for k, (key, label) in enumerate((("with_divergent_modes_at", "a divergent mode, just after"),
+                                      ("with_flutter_pairs_at", "a flutter pair, just after"),
+                                      ("with_flutter_pairs_before", "a flutter pair, just before"))):
+        pts = [(x["n"] * 1.04 ** (k - 1), x[key]["fraction"], x[key]["fraction"] - x[key]["low"],
+                x[key]["high"] - x[key]["fraction"]) for x in g]
+        if pts:
+            xs, ys, el, eh = map(np.array, zip(*pts))
+            a.errorbar(xs, ys, yerr=[el, eh], marker="o", capsize=3, label=label)
+    a.set_xscale("log", base=2)
+    a.set_xlabel("N")
+    a.set_ylim(-0.02, 1.02)
+    a.set_ylabel("fraction of packings (68 % Wilson interval)")
+    a.set_title("Growing modes of M^-1 k_tot at the trigger", fontsize=9)
+    _mean_panel(b, g, "growth_over_damping_before", "just before", shift=0.97)
+    _mean_panel(b, g, "growth_over_damping_at", "just after", shift=1.03)
+    b.axhline(1.0, color="k", ls=":", lw=1)
+    b.set_yscale("log")
+    b.set_ylabel("largest growth / damping of a complex pair (+- s.e.)")
+    b.set_title("dotted: the damping wins below 1", fontsize=9)
+    for key, label, sh in (("geometric_cancellation_before", "t_trigger - 0.2", 0.95),
+                           ("geometric_cancellation_at", "just after", 1.0),
+                           ("geometric_cancellation_during", "t_trigger + 0.2", 1.05)):
+        pts = [(x["n"] * sh, x[key]["median"]) for x in data["groups"] if x[key]["median"] is not None]
+        if pts:
+            c.plot(*zip(*pts), marker="o", label=label)
+    c.set_xscale("log", base=2)
+    c.set_xlabel("N")
+    c.axhline(1.0, color="k", ls=":", lw=1)
+    c.set_ylabel("-v_th k_geo v_th / v_th k v_th (median)")
+    c.set_title("Geometric share of the stiffness along v_th (dotted: all of it, Sec. VI)", fontsize=9)
+    for ax in (a, b, c):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
+        else:
+            ax.text(0.5, 0.5, "not in these summaries", ha="center", transform=ax.transAxes)
+    _save(plt, fig, path)
+
+
 def chart_cost(data, path):
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
@@ -391,8 +453,13 @@ def markdown(data: dict) -> str:
            + ", ".join(f"`{f}`" for f in data["folders"]) + ". "
            "Fractions: count/total (68 % Wilson interval); means: mean +- standard error (number of packings).",
            "", "## Mechanisms (Table II extended)", "", head]
-    for name in ("ambushed", "null_mode", "instability", "unclassified"):
+    for name in MECHANISM_ORDER:
+        if name in ("divergence", "flutter") and not any(x["dynamic_tested"] for x in g):
+            continue
         out.append(f"| {name} | " + " | ".join(_fr(x["mechanisms"].get(name)) for x in g) + " |")
+    if any(x["dynamic_tested"] for x in g):
+        out.append("| tested for divergence and flutter | " + " | ".join(
+            f"{x['dynamic_tested']}/{x['analysed']}" for x in g) + " |")
     out.append("| paper | " + " | ".join(
         ", ".join(f"{k[:4]} {v['paper_count']}/{v['paper_total']}" for k, v in x["mechanisms"].items()
                   if v.get("paper_count") is not None) or "-" for x in g) + " |")
@@ -416,6 +483,24 @@ def markdown(data: dict) -> str:
                        ("v_along_vth_during", "v along v_th / v_th, t_trigger + 0.2"),
                        ("cos_v_vth_during", "cos(v, v_th), t_trigger + 0.2")):
         out.append(f"| {label} | " + " | ".join(_ms(x[key], 3) for x in g) + " |")
+    if any(x["with_divergent_modes_at"]["total"] for x in g):
+        out += ["", "## The frozen-status dynamics and the quasi-static branch at the trigger", "", head]
+        for key, label in (("with_divergent_modes_before", "with a divergent mode, just before"),
+                           ("with_divergent_modes_at", "with a divergent mode, just after"),
+                           ("with_flutter_pairs_before", "with a flutter pair, just before"),
+                           ("with_flutter_pairs_at", "with a flutter pair, just after")):
+            out.append(f"| {label} | " + " | ".join(_fr(x[key]) for x in g) + " |")
+        for key, label in (("growth_over_damping_at", "growth / damping of a complex pair, just after"),
+                           ("compliance_before", "compliance, norm of v_th over norm of f_ext_dot, t_trigger - 0.2"),
+                           ("compliance_at", "compliance, just after"),
+                           ):
+            out.append(f"| {label} | " + " | ".join(_ms(x[key], 3) for x in g) + " |")
+        # a ratio whose denominator v_th k v_th can come near 0: medians, not means
+        for key, label in (("geometric_cancellation_before", "-v_th k_geo v_th / v_th k v_th, t_trigger - 0.2, median"),
+                           ("geometric_cancellation_at", "the same, just after, median"),
+                           ("geometric_cancellation_during", "the same, t_trigger + 0.2, median")):
+            out.append(f"| {label} | " + " | ".join(
+                "-" if x[key]["median"] is None else f"{x[key]['median']:.3g} ({x[key]['n']})" for x in g) + " |")
     out += ["", "## Cost per seed (median wall time, s, as run)", "", head]
     for key, label in (("cost_dem", "DEM"), ("cost_analysis", "trigger analysis"), ("steps", "steps")):
         out.append(f"| {label} | " + " | ".join(
@@ -550,7 +635,8 @@ def main(argv=None) -> int:
             text = fh.read()
         write_bytes_atomic(args.page, update_page(text, page_blocks(md)).encode())
     for name, fn in (("mechanisms", chart_mechanisms), ("null_modes", chart_null_modes), ("kinds", chart_kinds),
-                     ("trigger", chart_trigger), ("localisation", chart_localisation), ("cost", chart_cost)):
+                     ("trigger", chart_trigger), ("localisation", chart_localisation), ("cost", chart_cost),
+                     ("dynamics", chart_dynamics)):
         fn(data, os.path.join(args.out, f"scaling_{name}.png"))
     if args.json:
         emit_json(args.json, data)

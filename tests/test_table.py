@@ -252,3 +252,27 @@ def test_friction_induced_null_modes_rows():
     assert "Friction-induced null modes" in T.format_report(T.TableReport(folders=["f"], groups=[g]))
     g_old = T.tabulate_group(16, ss[2:])
     assert "Friction-induced" not in T.format_report(T.TableReport(folders=["f"], groups=[g_old]))
+
+
+def test_the_dynamic_test_against_the_mechanism(tmp_path):
+    # four packings that record the large-packing classes' test, one that predates it
+    ss = [_summary(64, 0, "null_mode", dynamic_mechanism="divergence"),
+          _summary(64, 1, "instability", dynamic_mechanism="divergence"),
+          _summary(64, 2, "divergence", dynamic_mechanism="divergence"),
+          _summary(64, 3, "unclassified", dynamic_mechanism=None),
+          _summary(64, 4, "ambushed")]
+    _write(tmp_path / "e64", ss)
+    rep = T.tabulate([str(tmp_path / "e64")])
+    g = rep.groups[0]
+    assert g.dynamic_tested == 4
+    assert g.dynamic_by_mechanism == {"null_mode": {"divergence": 1}, "instability": {"divergence": 1},
+                                      "divergence": {"divergence": 1}, "unclassified": {"none": 1}}
+    rows = {r.name: r.count for r in g.mechanisms}
+    assert rows["divergence"] == 1 and rows["flutter"] == 0 and rows["unclassified"] == 1
+    text = T.format_report(rep)
+    assert "Growing modes of the frozen-status dynamics" in text and "(4 packings tested)" in text
+    # without any summary that records the test there are neither rows nor a cross-table
+    _write(tmp_path / "old", [_summary(64, 5, "ambushed")])
+    old = T.tabulate([str(tmp_path / "old")]).groups[0]
+    assert old.dynamic_tested == 0 and "flutter" not in {r.name for r in old.mechanisms}
+

@@ -497,3 +497,34 @@ def test_an_interrupted_analysis_writes_nothing_and_the_ensemble_redoes_it(faile
     volatile = {"trigger_analysis_time", "wall_time"}
     assert {k: v for k, v in again.items() if k not in volatile} == \
         {k: v for k, v in analysed.items() if k not in volatile}
+
+
+def test_dynamic_probe_counts_the_growing_modes_of_the_whole_matrix(failed_run):
+    """dynamic_probe on a DEM state against numpy's eigenvalues of M^-1 k_tot on the same DOFs with
+    nothing deflated: the motions it takes out (translations, free spins, gear modes) have eigenvalue
+    0 and Wielandt deflation leaves every other eigenvalue unchanged, so the real negative ones and
+    the complex pairs must be the same in number. The zero eigenvalue may be defective, and rounding
+    splits a Jordan block of it by about sqrt(eps) |A| (into a tiny complex pair or a tiny negative
+    value): eigenvalues below 1e-6 max|lambda| are that cluster and are not counted."""
+    from granfail.dem.contacts import contact_network
+    from granfail.mechanics import stability as st
+    from granfail.mechanics.stiffness import assemble_coo, dof_map
+    from granfail.trigger.dynamics import dynamic_probe
+    out, _ = failed_run
+    with RunFile(out) as rf:
+        names = [r[0] for r in rf.snapshot_info() if r[3] == "pre_failure"]
+        states, t0, params = [rf.snapshot(nm) for nm in names[-3:]], rf.t_start, rf.params
+    for state in states:
+        d = dynamic_probe(state, params, t0)
+        assert d.ok and d.complete, d.why
+        net = contact_network(state)
+        dofs = dof_map(net)
+        k, kg = assemble_coo(net, params.contact, dofs)
+        m = st.dof_masses(state.mass, state.inertia, state.radius, state.wall_mass, dofs.full_index)
+        lam = np.linalg.eigvals((k + kg).toarray() / m[:, None])
+        big = np.abs(lam) > 1e-6 * np.abs(lam).max()
+        cx = big & (np.abs(lam.imag) > 1e-9 * np.abs(lam).max())
+        assert d.n_complex_pairs == np.count_nonzero(cx & (lam.imag > 0))
+        assert d.n_divergent == np.count_nonzero(big & ~cx & (lam.real < 0))
+        for basis, count in ((d.divergent_full, d.n_divergent), (d.flutter_full, 2 * d.n_flutter)):
+            assert basis.shape[1] == count and np.allclose(basis.T @ basis, np.eye(count))

@@ -176,6 +176,10 @@ class GroupTable:
     null_modes: list = field(default_factory=list)  # MeanRow, Table IV
     null_modes_with_loops: list = field(default_factory=list)  # MeanRow, Table IV counting Fig. 5's loops
     friction_null_modes: list = field(default_factory=list)  # MeanRow, null modes beyond the pebble count
+    # what the large-packing classes' test (divergence, flutter, or neither: "none") says of the packings of
+    # each mechanism: {mechanism: {verdict: count}}, over the summaries that record the test
+    dynamic_by_mechanism: dict = field(default_factory=dict)
+    dynamic_tested: int = 0
     energy_total_fit: list = field(default_factory=list)  # MeanRow, Table V
     energy_best_fit: list = field(default_factory=list)
     scalars: list = field(default_factory=list)  # MeanRow
@@ -284,7 +288,9 @@ def tabulate_group(n: int, summaries: list) -> GroupTable:
     summaries = failed
     mech = [s["trigger_mechanism"] for s in summaries if isinstance(s.get("trigger_mechanism"), str)]
     g.analysed = len(mech)
-    g.mechanisms = _count_rows(mech, PV.MECHANISMS, PV.MECHANISM_COUNTS.get(n), extra_names=("unclassified",))
+    # the large-packing classes get rows (zeros included) where some summary records their test
+    dyn = ("divergence", "flutter") if any("dynamic_mechanism" in s for s in summaries) else ()
+    g.mechanisms = _count_rows(mech, PV.MECHANISMS, PV.MECHANISM_COUNTS.get(n), extra_names=dyn + ("unclassified",))
     kinds = [s["trigger_kind"] for s in summaries if isinstance(s.get("trigger_kind"), str)]
     g.kinds = _count_rows(kinds, KINDS, PV.STATUS_CHANGE_KINDS if n == 16 else None)
     paper_n = PV.MECHANISM_COUNTS.get(n, {}).get("total")
@@ -311,6 +317,12 @@ def tabulate_group(n: int, summaries: list) -> GroupTable:
     # Table IV's times; summaries made without the pebble count have no value here
     g.friction_null_modes = [_mean_row(k, [s.get(f"friction_null_modes_{k}") for s in summaries], size)
                              for k in ("before", "at", "during")]
+    tested = [s for s in summaries if "dynamic_mechanism" in s and isinstance(s.get("trigger_mechanism"), str)]
+    g.dynamic_tested = len(tested)
+    for s in tested:
+        row = g.dynamic_by_mechanism.setdefault(s["trigger_mechanism"], {})
+        verdict = s["dynamic_mechanism"] or "none"
+        row[verdict] = row.get(verdict, 0) + 1
     beta_key = {"total_fit": "beta_theory", "best_fit": "beta_best_fit"}
     for fit in ("total_fit", "best_fit"):
         paper = PV.ENERGY_CONTRIBUTIONS[fit] if n == 16 else {}
@@ -447,6 +459,19 @@ def _missing_lines(g: GroupTable) -> list:
     return out
 
 
+def _dynamic_lines(g: GroupTable) -> list:
+    """The large-packing classes' test against the mechanism (its rows only where summaries record it)."""
+    if not g.dynamic_tested:
+        return []
+    verdicts = ("divergence", "flutter", "none")
+    out = [f"Growing modes of the frozen-status dynamics followed by the motion, by mechanism "
+           f"({g.dynamic_tested} packings tested)",
+           f"  {'':<16}" + "".join(f"{v:>12}" for v in verdicts)]
+    for mech, row in sorted(g.dynamic_by_mechanism.items()):
+        out.append(f"  {mech:<16}" + "".join(f"{row.get(v, 0):>12}" for v in verdicts))
+    return out
+
+
 def format_report(rep: TableReport) -> str:
     lines = [f"granfail table: {', '.join(rep.folders)}",
              f"binomial intervals: {rep.interval} at {100 * rep.confidence:.2f} %"]
@@ -472,6 +497,7 @@ def format_report(rep: TableReport) -> str:
         if any(r.used for r in g.friction_null_modes):
             lines += _mean_lines("Friction-induced null modes per packing (null dimension of k minus the pebble "
                                  "game's count)", g.friction_null_modes)
+        lines += _dynamic_lines(g)
         lines += _mean_lines("Table V, total fit: beta (Eq. 28) and contributions to d2E_kin/dt2 (%)",
                              g.energy_total_fit)
         lines += _mean_lines("Table V, best fit: beta and contributions (%)", g.energy_best_fit)

@@ -41,12 +41,14 @@ import numpy as np
 
 from ..mechanics.circuits import CircuitCounts, network_circuits
 from ..io.config import loading_protocol_from_dict
-from ..dem.contacts import OPEN, STATUS_NAMES, STICKING, contact_network, find_rattlers, is_sliding
+from ..dem.contacts import STATUS_NAMES, contact_network, find_rattlers
 from ..dem.protocols import loading_force
 from ..io.runfile import RunFile
 from ..mechanics.stiffness import hyperstaticity
 from .budget import Contributions, contributions
-from .classify import LaterChange, classify
+from .changes import StatusChange, change_kind, net_changes, trigger_kind
+from .classify import DynamicEvidence, LaterChange, classify
+from .dynamics import DynamicProbe, dynamic_probe, mode_overlap
 from .energy import BetaFits, best_fit, total_fit
 from .later import LaterSearch, later_changes
 from .options import TriggerInterrupted, TriggerOptions
@@ -57,71 +59,8 @@ from .group import ProbeGroup, collective, spectrum_flags
 from .probe import Probe, overlap_with, probe_state
 from .replay import Replay
 
-__all__ = ["TriggerOptions", "TriggerInterrupted", "StatusChange", "TriggerReport", "analyze_run", "change_kind",
+__all__ = ["TriggerOptions", "TriggerInterrupted", "StatusChange", "TriggerReport", "analyze_run", "geometric_cancellation", "change_kind",
            "net_changes", "trigger_kind", "SUMMARY_KEYS"]
-
-
-def change_kind(old: int, new: int) -> str:
-    """Sec. V E's kinds of status change: ``closing`` (open -> touching),
-    ``opening`` (-> open), ``sliding`` (sticking -> sliding), ``sticking``
-    (sliding -> sticking), ``reversal`` (sliding the other way)."""
-    if old == OPEN:
-        return "closing"
-    if new == OPEN:
-        return "opening"
-    if old == STICKING and is_sliding(np.array([new]))[0]:
-        return "sliding"
-    if new == STICKING:
-        return "sticking"
-    return "reversal"
-
-
-_STATUS_CODES = {name: code for code, name in STATUS_NAMES.items()}
-
-
-def net_changes(changes: list) -> list:
-    """One change per contact: the first old status and the last new one of
-    each contact among ``changes`` (time order kept by first appearance);
-    contacts that come back to where they were drop out. A grain that slides
-    and then loses its contacts within the compound window has opened them."""
-    first: dict = {}
-    for c in changes:
-        key = (c.i, c.j)
-        if key not in first:
-            first[key] = [c, c]
-        else:
-            first[key][1] = c
-    out = []
-    for a, b in first.values():
-        if a.old == b.new and a is not b:
-            continue
-        out.append(StatusChange(i=a.i, j=a.j, old=a.old, new=b.new, t=b.t, step=b.step,
-                                kind=change_kind(_STATUS_CODES[a.old], _STATUS_CODES[b.new])))
-    return out
-
-
-def trigger_kind(changes: list) -> str:
-    """Sec. V E's classes of a trigger: the kind of its net changes when
-    they all share one (``opening`` also when several contacts open), else
-    ``compound`` (different kinds at once, as in Fig. 17)."""
-    kinds = {c.kind for c in net_changes(changes)}
-    if not kinds:
-        return "none"
-    return kinds.pop() if len(kinds) == 1 else "compound"
-
-
-@dataclass(frozen=True)
-class StatusChange:
-    """One contact status change: grains ``i`` and ``j`` (``j = -(w + 1)``
-    for wall ``w``), statuses by name, loading time ``t``, kernel ``step``."""
-
-    i: int
-    j: int
-    old: str
-    new: str
-    t: float
-    step: int
-    kind: str
 
 
 #: the top-level keys the trigger analysis adds to summary.json
@@ -132,6 +71,11 @@ SUMMARY_KEYS = ("t_trigger", "R_trigger", "trigger_mechanism", "trigger_reason",
                 "null_loops_during", "pebble_dof_before", "pebble_dof_at", "pebble_dof_during",
                 "friction_null_modes_before", "friction_null_modes_at", "friction_null_modes_during", "circuits", "circuits_initial", "nf_dot_nv",
                 "v_along_vth_before", "v_along_vth_at", "v_along_vth_during", "cos_v_vth_during",
+                "dynamic_mechanism", "dynamic_reason", "dynamic_overlap",
+                *(f"{key}_{when}" for key in ("divergent_modes", "flutter_pairs", "divergence_rate", "flutter_rate",
+                                              "growth_over_damping") for when in ("before", "at")),
+                "compliance_before", "compliance_at", "compliance_during",
+                "geometric_cancellation_before", "geometric_cancellation_at", "geometric_cancellation_during",
                 "trigger_analysis_time", "localisation")
 
 
@@ -171,6 +115,11 @@ class TriggerReport:
     circuits_initial: CircuitCounts | None = None
     max_overlap: float = math.nan
     localisation: Localisation | None = None
+    dynamics_before: DynamicProbe | None = None   # the frozen-status dynamics just before and after the trigger
+    dynamics_after: DynamicProbe | None = None
+    dynamic_mechanism: str = ""   # what the large-packing classes' test says (classify.dynamic_rule)
+    dynamic_reason: str = ""
+    dynamic_overlap: float = math.nan
     later_search: LaterSearch = field(default_factory=LaterSearch)  # what the ambushed rule's search probed
     series: dict = field(default_factory=dict, repr=False)
     fine: dict = field(default_factory=dict, repr=False)
@@ -232,6 +181,20 @@ class TriggerReport:
             "v_along_vth_at": num(self.after.v_along_vth if self.after else math.nan),
             "v_along_vth_during": num(after.v_along_vth if after else math.nan),
             "cos_v_vth_during": num(after.cos_v_vth if after else math.nan),
+            # the large-packing classes' test and the growing modes of the frozen-status dynamics
+            "dynamic_mechanism": self.dynamic_mechanism or None, "dynamic_reason": self.dynamic_reason or None,
+            "dynamic_overlap": num(self.dynamic_overlap),
+            **{f"{key}_{when}": (None if d is None or not d.ok else num(getattr(d, name)))
+               for key, name in (("divergent_modes", "n_divergent"), ("flutter_pairs", "n_flutter"),
+                                 ("divergence_rate", "divergence_rate"), ("flutter_rate", "flutter_rate"),
+                                 ("growth_over_damping", "growth_over_damping"))
+               for when, d in (("before", self.dynamics_before), ("at", self.dynamics_after))},
+            **{f"compliance_{when}": num(p.compliance if p else math.nan)
+               for when, p in (("before", before), ("at", self.after), ("during", after))},
+            # how much of the mechanical stiffness along v_th the geometric one cancels (Sec. VI's
+            # conjecture for large packings: failure when it cancels all of it)
+            **{f"geometric_cancellation_{when}": num(geometric_cancellation(p))
+               for when, p in (("before", before), ("at", self.after), ("during", after))},
             "trigger_analysis_time": self.wall_time,
             "localisation": None if self.localisation is None else {
                 k: num(v) for k, v in self.localisation.to_dict().items()},
@@ -255,8 +218,23 @@ class TriggerReport:
              "probes": {"before": probe(self.before), "after": probe(self.after),
                         **({} if self.table_before is None and self.table_during is None else
                            {"table_before": probe(self.table_before), "table_during": probe(self.table_during)})},
+             "dynamics": {when: None if d is None else d.to_dict()
+                          for when, d in (("before", self.dynamics_before), ("after", self.dynamics_after))},
              "circuits_detail": {} if self.circuits is None else self.circuits.to_dict(), "series": self.series, "budget": self.budget, "fine": self.fine}
         return d
+
+
+def geometric_cancellation(p: Probe | None) -> float:
+    """``-v_th k_geo v_th / v_th k v_th = 1 - (v_th k_tot v_th) / (v_th k v_th)``: the share of the
+    mechanical stiffness along the quasi-static velocity that the geometric stiffness cancels (Eqs.
+    20, 24); 1 where v_th k_tot v_th vanishes, above 1 where it is negative. NaN without a probe or
+    where v_th k v_th is not positive (then the mechanical stiffness is unstable by itself)."""
+    if p is None:
+        return math.nan
+    k, kt = p.vthkvth_over_vthvth, p.vthktotvth_over_vthvth
+    if not (math.isfinite(k) and math.isfinite(kt) and k > 0):
+        return math.nan
+    return 1.0 - kt / k
 
 
 def _circuit_counts(counts: CircuitCounts | None) -> dict | None:
@@ -414,18 +392,24 @@ class _Analysis:
         rep.table_before, rep.table_during = probes[2], probes[3]
         rep.state_during = s_p
         during, overlaps = probes[4:], [overlap_with(rep.after, s) for s in following]
+        dyn = self.dynamics(rep, before_state, after_state, following)
         self.fit(rep)
+        # rules 1-4 first: the ambushed rule's search of the later changes runs only for a packing stable
+        # after its trigger, and the large-packing classes decide only what that leaves (classify)
         m = classify(rep.before, rep.after, during, overlaps, [], exponential_rate=rep.beta_total_fit,
                      criterion=o.rules)
-        if m.mechanism == "unclassified" and m.stable_after:
+        later, searched = [], m.mechanism == "unclassified" and m.stable_after
+        if searched:
             # the rise goes on past the 100x crossing: look for the second change up to its end
             fit_end = onset.t_failure if rep.fits.total_fit is None else rep.fits.total_fit.t_to
             later = self.later_changes(ev, te, comp, tt, max(onset.t_failure, fit_end), rep.after, rep.later_search)
-            m = classify(rep.before, rep.after, during, overlaps, later, exponential_rate=rep.beta_total_fit,
-                         criterion=o.rules)
-            if m.mechanism == "unclassified" or rep.later_search.found >= 0:
-                m.reason += rep.later_search.describe()
+        m = classify(rep.before, rep.after, during, overlaps, later, exponential_rate=rep.beta_total_fit,
+                     criterion=o.rules, dynamics=dyn)
+        if searched and (m.mechanism == "unclassified" or m.by_dynamics or rep.later_search.found >= 0):
+            m.reason += rep.later_search.describe()
         rep.mechanism, rep.reason, rep.max_overlap = m.mechanism, rep.reason + m.reason, m.max_overlap
+        rep.dynamic_mechanism, rep.dynamic_reason, rep.dynamic_overlap = (m.dynamic_mechanism, m.dynamic_reason,
+                                                                          m.dynamic_overlap)
         rep.localisation = localise(rep.after, after_state, s_p, rep.mechanism, rep.changes[0] if rep.changes else None)
         if m.second_event >= 0:
             rep.second_change, rep.second_mechanism = self.change(ev, m.second_event), m.second_mechanism
@@ -444,6 +428,18 @@ class _Analysis:
                                                                              net0.wall_grain))
         rep.replay_steps = rp.steps_advanced
         return rep
+
+    def dynamics(self, rep: TriggerReport, before_state, after_state, following) -> DynamicEvidence | None:
+        """The frozen-status dynamics just before and after the trigger, and the overlaps of the motion
+        that follows with the growing modes of the state after (the evidence of the large-packing
+        classes; serial work of rank 0). None when ``TriggerOptions.dynamics`` is off."""
+        if not self.o.dynamics:
+            return None
+        self.progress("growing modes of the frozen-status dynamics")
+        rep.dynamics_before, d = (dynamic_probe(s, self.params, self.t_start) for s in (before_state, after_state))
+        rep.dynamics_after = d
+        return DynamicEvidence(d, [mode_overlap(d.divergent_full, d.dof_index, s) for s in following],
+                               [mode_overlap(d.flutter_full, d.dof_index, s) for s in following])
 
     def onset_near(self, ser, tf: float, criterion: OnsetCriterion | None = None):
         """Replay around ``tf`` (fine E_kin), join it to the coarse series

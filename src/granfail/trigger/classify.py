@@ -76,6 +76,24 @@ mode says the same. So ``"paper"`` tests strong instability, then the
 null mode, then weak instability. Both then try **ambushed** and leave the
 rest **unclassified** as the project's rule set does, with their own tests
 applied to the later change.
+
+**Large-packing classes** (``dynamic_classes``, on by default; every rule set):
+a packing the rules above leave unclassified is tested against the growing
+modes of the frozen-status dynamics just after the trigger
+(:mod:`granfail.trigger.dynamics`), divergence first:
+
+5. **divergence**: ``M^-1 k_tot`` has a real negative eigenvalue (trivial
+   motions and gear modes out) and the DEM motion follows the divergent
+   modes: the largest overlap of its velocity with their span within
+   ``follow_time`` reaches ``overlap_min``;
+6. **flutter**: a complex pair of ``M^-1 k_tot`` grows faster than its
+   damping (damped growth > 0) and the motion follows the span of the real
+   and imaginary parts of those modes in the same sense.
+
+The test is the null-mode rule's (the motion lies in the span of the modes
+the state gives it), with the same thresholds, so no new number enters.
+What the test says is recorded for every packing
+(:attr:`Classification.dynamic_mechanism`), also where rules 1-4 decided.
 """
 from __future__ import annotations
 
@@ -85,11 +103,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..params import ParameterError, check_int, check_real
+from .dynamics import DynamicProbe
 from .probe import Probe
 
-__all__ = ["MECHANISMS", "RULE_SETS", "ClassifyCriterion", "LaterChange", "Classification", "classify"]
+__all__ = ["MECHANISMS", "RULE_SETS", "ClassifyCriterion", "DynamicEvidence", "LaterChange", "Classification",
+           "classify", "dynamic_rule"]
 
-MECHANISMS = ("instability", "null_mode", "ambushed", "unclassified")
+MECHANISMS = ("instability", "null_mode", "ambushed", "divergence", "flutter", "unclassified")
 #: the rule sets of :func:`classify`: the project's (module docstring, rules 1-4) and the paper's (Sec. V E)
 RULE_SETS = ("project", "paper", "paper_literal")
 
@@ -107,6 +127,7 @@ class ClassifyCriterion:
     later_scan: int = 8
     rule_set: str = "project"
     divergence_min: float = 0.5
+    dynamic_classes: bool = True
 
     def __post_init__(self):
         if self.rule_set not in RULE_SETS:
@@ -118,6 +139,19 @@ class ClassifyCriterion:
                 raise ParameterError(f"{k}={getattr(self, k)!r}: must be in (0, 1]")
         check_int("max_later_changes", self.max_later_changes, minimum=0)
         check_int("later_scan", self.later_scan, minimum=0)
+        if not isinstance(self.dynamic_classes, bool):
+            raise ParameterError(f"dynamic_classes={self.dynamic_classes!r}: must be true or false")
+
+
+@dataclass
+class DynamicEvidence:
+    """What the large-packing classes test: the growing modes of the state just after the trigger
+    (``after``) and the overlaps of the DEM velocity through ``follow_time`` after it with the span
+    of its divergent modes and with that of its flutter modes (one per state followed)."""
+
+    after: DynamicProbe
+    divergent_overlaps: list = field(default_factory=list)
+    flutter_overlaps: list = field(default_factory=list)
 
 
 @dataclass
@@ -147,7 +181,10 @@ class Classification:
     transition (-1 otherwise) and ``second_mechanism`` what it brought.
     ``stable_after``: the packing was stable just after the trigger (both
     quasi-static forms positive, no new nontrivial null mode), so a later
-    change may decide (the ambushed rule)."""
+    change may decide (the ambushed rule). ``dynamic_mechanism``,
+    ``dynamic_reason``, ``dynamic_overlap``: what rules 5 and 6 say of the
+    packing whatever decided (:func:`dynamic_rule`); ``by_dynamics``: they
+    decided (rules 1-4 left it unclassified)."""
 
     mechanism: str
     reason: str
@@ -158,6 +195,10 @@ class Classification:
     new_null_modes: int = 0
     early_rate: float = math.nan
     exponential_rate: float = math.nan
+    dynamic_mechanism: str = ""
+    dynamic_reason: str = ""
+    dynamic_overlap: float = math.nan
+    by_dynamics: bool = False   # the large-packing classes decided (rules 1-4 left it unclassified)
 
 
 def finite(x) -> bool:
@@ -231,13 +272,52 @@ def _unstable(before: Probe, after: Probe, during, overlaps, c):
 
 def classify(before: Probe, after: Probe, during: list, overlaps: list, later: list,
              exponential_rate: float = math.nan,
-             criterion: ClassifyCriterion = ClassifyCriterion()) -> Classification:
+             criterion: ClassifyCriterion = ClassifyCriterion(),
+             dynamics: DynamicEvidence | None = None) -> Classification:
     """Apply the rules of the module docstring.
 
     ``exponential_rate``: beta of the exponential phase (the total fit);
     ``later``: :class:`LaterChange` objects in time order (any iterable;
-    it is consumed only as far as the rules need).
+    it is consumed only as far as the rules need); ``dynamics``: the
+    evidence of the large-packing classes (None: they cannot fire).
     """
+    out = _classify(before, after, during, overlaps, later, exponential_rate, criterion)
+    mech, why, best = dynamic_rule(dynamics, criterion)
+    out.dynamic_mechanism, out.dynamic_reason, out.dynamic_overlap = mech, why, best
+    if mech and criterion.dynamic_classes and out.mechanism == "unclassified" and before.ok and after.ok:
+        out.reason = f"{why} (rules 1-4: {out.reason})"
+        out.mechanism, out.by_dynamics = mech, True
+    return out
+
+
+def dynamic_rule(ev: DynamicEvidence | None, c: ClassifyCriterion) -> tuple[str, str, float]:
+    """Rules 5 and 6: ``(mechanism or "", why, the deciding largest overlap)``."""
+    if ev is None:
+        return "", "no dynamic spectrum just after the trigger", math.nan
+    d = ev.after
+    if not d.ok:
+        return "", f"no dynamic spectrum just after the trigger: {d.why}", math.nan
+    why = []
+    for name, count, rate, ov in (("divergence", d.n_divergent, d.divergence_rate, ev.divergent_overlaps),
+                                  ("flutter", d.n_flutter, d.flutter_rate, ev.flutter_overlaps)):
+        what = "real negative eigenvalue(s)" if name == "divergence" else "complex pair(s) beating the damping"
+        if count <= 0:
+            why.append(f"no {what} of M^-1 k_tot")
+            continue
+        fin = [o for o in ov if finite(o)]
+        best = max(fin) if fin else math.nan
+        if fin and best >= c.overlap_min:
+            return name, (f"{name}: {count} {what} of M^-1 k_tot just after the trigger (damped growth "
+                          f"{rate:.3g}), the motion follows (overlap {best:.3f})"), best
+        why.append(f"{count} {what} (damped growth {rate:.3g}), but the motion does not follow them "
+                   f"(largest overlap {best:.3g} < {c.overlap_min:g})")
+    pairs = (f"; the largest damped growth of a complex pair is {d.flutter_rate:.3g}"
+             if d.n_flutter == 0 and finite(d.flutter_rate) else "")
+    return "", "; ".join(why) + pairs, math.nan
+
+
+def _classify(before, after, during, overlaps, later, exponential_rate, criterion) -> Classification:
+    """Rules 1-4 of the rule set chosen."""
     c = criterion
     if not (before.ok and after.ok):
         bad = before if not before.ok else after

@@ -52,7 +52,11 @@ class TriggerOptions:
     more in four bursts 8-16 units long, and was at rest (about 5e-6) only
     over the 10 units before the failure rose from there; every 20-unit
     window before it holds part of a burst, and its median lies above the
-    level the failure starts from (:meth:`onset_tries`).
+    level the failure starts from (:meth:`onset_tries`). ``dynamics``: find
+    the growing modes of the frozen-status dynamics just before and after the
+    trigger (:mod:`.dynamics`), the evidence of the large-packing classes of
+    :mod:`.classify` (off: those classes cannot fire and their summary keys
+    are null).
     """
 
     onset: OnsetCriterion = field(default_factory=OnsetCriterion)
@@ -75,6 +79,7 @@ class TriggerOptions:
     best_from: float = 0.5
     max_baseline_gap: float = 16.0
     burst_window: float = 5.0
+    dynamics: bool = True
 
     def __post_init__(self):
         for k in ("fine_interval", "fine_before", "fine_after", "follow_interval", "table_offset",
@@ -85,6 +90,8 @@ class TriggerOptions:
             check_real(k, getattr(self, k), positive=True, allow_zero=True)
         if not self.best_from < 1:
             raise ParameterError(f"best_from={self.best_from!r}: must be in [0, 1)")
+        if not isinstance(self.dynamics, bool):
+            raise ParameterError(f"dynamics={self.dynamics!r}: must be true or false")
         for k, lo in (("best_window", 3), ("budget_points", 1), ("lapack_max_dofs", 0)):
             check_int(k, getattr(self, k), minimum=lo)
 

@@ -42,6 +42,7 @@ import numpy as np
 
 from ..dem.contacts import OPEN, contact_network, is_sliding
 from ..mechanics.modes import classify_null_modes, full_velocity, load_rate_vector, stability_measures, velocity_vector
+from .dynamics import mode_overlap
 from ..params import SceneParams
 from ..dem.protocols import LoadingProtocol
 from ..dem.scene import State
@@ -92,6 +93,7 @@ class Probe:
     nf_dot_nv: float = math.nan
     v_along_vth: float = math.nan     # (v . v_th) / (v_th . v_th): 1 when the grains move quasi-statically
     cos_v_vth: float = math.nan       # v . v_th / (|v| |v_th|)
+    compliance: float = math.nan      # |v_th| / |f_ext_dot|: diverges at a limit point of the quasi-static branch
     imbalance: float = math.nan       # Eq. 28, first term
     load: float = math.nan            # v . f_ext_dot
     vkv: float = math.nan             # enters Eq. 28 as -vkv
@@ -114,7 +116,7 @@ class Probe:
     SCALARS = ("time", "step", "n_dofs", "n_rattlers", "n_contacts", "n_sliding", "sliding_fraction", "H",
                "H_numeric", "ekin", "ekin_dofs", "vkv_over_vv", "vktotv_over_vv", "vthkvth_over_vthvth",
                "vthktotvth_over_vthvth", "k_micro", "k_macro", "delta", "nf_dot_nv", "v_along_vth", "cos_v_vth",
-               "imbalance", "load", "vkv", "geometric", "null_total", "null_nontrivial", "null_loops", "pebble_dof",
+               "compliance", "imbalance", "load", "vkv", "geometric", "null_total", "null_nontrivial", "null_loops", "pebble_dof",
                "friction_null_modes", "sigma_min")
 
 
@@ -271,6 +273,8 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
     pr.delta = float(m.delta)
     pr.nf_dot_nv = _or_nan(m.nf_dot_nv)
     pr.v_along_vth, pr.cos_v_vth = quasistatic_ratio(v, vth)
+    nf = float(np.linalg.norm(fdot))
+    pr.compliance = float(np.linalg.norm(vth)) / nf if nf > 0 else math.nan
     if dense:
         smallest = res.values[0] if res.values.size else math.nan
     pr.sigma_min = float(smallest)
@@ -291,13 +295,4 @@ def overlap_with(reference: Probe, state: State) -> float:
     the ``reference`` probe's matrix, that lies in the span of its nontrivial
     null modes (Fig. 13's ``v . v0 / |v| |v0|`` when the span is one
     vector). NaN without a spectrum, without nontrivial modes, or at rest."""
-    basis = reference.nontrivial_full
-    if basis is None or basis.shape[1] == 0:
-        return math.nan
-    v = np.zeros(basis.shape[0])
-    idx = reference.dof_index
-    v[idx] = full_velocity(state)[idx]
-    nv = float(np.linalg.norm(v))
-    if nv == 0:
-        return math.nan
-    return float(np.linalg.norm(basis.T @ v)) / nv
+    return mode_overlap(reference.nontrivial_full, reference.dof_index, state)
