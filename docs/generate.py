@@ -389,7 +389,6 @@ DYNAMIC_NOTES = {
     "divergence_rate": "largest damped exponent of a divergent mode", "n_flutter": "complex pairs whose damped "
     "growth is positive", "flutter_rate": "largest damped growth of a complex pair",
     "growth_over_damping": "largest undamped growth over damping rate of a complex pair",
-    "wall_time": "seconds",
 }
 ONSET_JSON_NOTES = {
     "status": "`ok`, `no-failure` or `no-return`",

@@ -153,10 +153,13 @@ def test_a_group_sharing_out_the_solves_gives_the_report_and_summaries_of_one_ra
         for seed in SEEDS:
             a, b = _summary(os.path.join(base, "one"), seed), _summary(os.path.join(base, "solves"), seed)
             assert a["failure_detected"] is True and a["trigger_mechanism"] in ("null_mode", "instability"), a
-            # the quasi-static ratios are the only summary keys computed from a distributed solve (v_th):
-            # their last digits depend on the ranks (the solve is checked to a residual, not to a digit),
-            # so they must agree in kind, every other key to the bit
-            ratios = ("v_along_vth_before", "v_along_vth_at", "v_along_vth_during", "cos_v_vth_during")
+            # the quasi-static ratios, the compliance and the geometric cancellation along v_th are the
+            # only summary keys computed from a distributed solve (v_th): their last digits depend on the
+            # ranks (the solve is checked to a residual, not to a digit), so they must agree in kind,
+            # every other key to the bit
+            ratios = ("v_along_vth_before", "v_along_vth_at", "v_along_vth_during", "cos_v_vth_during",
+                      *(f"{k}_{w}" for k in ("compliance", "geometric_cancellation")
+                        for w in ("before", "at", "during")))
             for k in ratios:
                 x, y = a.pop(k), b.pop(k)
                 assert (x is None) == (y is None) and (x is None or (x > 0) == (y > 0)), (seed, k, x, y)

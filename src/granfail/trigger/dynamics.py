@@ -66,7 +66,8 @@ class DynamicProbe:
     (dense path); else the ``n_values`` nearest 0. ``divergent_full`` and
     ``flutter_full``: orthonormal real bases (full ``3 N + 4`` coordinates) of
     the divergent modes and of the real and imaginary parts of the flutter
-    modes; ``dof_index`` the DOFs of k they live on.
+    modes; ``dof_index`` the DOFs of k they live on. ``wall_time`` (seconds)
+    is not in :meth:`to_dict`, whose output is the same on any machine.
     """
 
     time: float
@@ -88,7 +89,7 @@ class DynamicProbe:
     dof_index: np.ndarray | None = field(default=None, repr=False)
 
     SCALARS = ("time", "n_dofs", "n_removed", "n_values", "complete", "n_complex_pairs", "n_divergent",
-               "divergence_rate", "n_flutter", "flutter_rate", "growth_over_damping", "wall_time")
+               "divergence_rate", "n_flutter", "flutter_rate", "growth_over_damping")
 
     def to_dict(self) -> dict:
         out = {"ok": self.ok, "why": self.why}
@@ -128,9 +129,8 @@ def gear_modes(net, dofs) -> np.ndarray:
     size = np.bincount(label, minlength=n_comp)
     clusters = np.flatnonzero(bipartite & (size >= 2))
     out = np.zeros((dofs.size, clusters.size))
-    for c, comp in enumerate(clusters):
-        g = np.flatnonzero(label == comp)
-        out[3 * g + 2, c] = np.where(colour[g], 1.0, -1.0) / math.sqrt(g.size)
+    g = np.flatnonzero(bipartite[label] & (size[label] >= 2))
+    out[3 * g + 2, np.searchsorted(clusters, label[g])] = np.where(colour[g], 1.0, -1.0) / np.sqrt(size[label[g]])
     return out
 
 
