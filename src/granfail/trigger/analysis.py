@@ -436,8 +436,8 @@ class _Analysis:
         if not self.o.dynamics:
             return None
         self.progress("growing modes of the frozen-status dynamics")
-        rep.dynamics_before, d = (dynamic_probe(s, self.params, self.t_start) for s in (before_state, after_state))
-        rep.dynamics_after = d
+        rep.dynamics_before = dynamic_probe(before_state, self.params, self.t_start)
+        d = rep.dynamics_after = dynamic_probe(after_state, self.params, self.t_start)
         return DynamicEvidence(d, [mode_overlap(d.divergent_full, d.dof_index, s) for s in following],
                                [mode_overlap(d.flutter_full, d.dof_index, s) for s in following])
 

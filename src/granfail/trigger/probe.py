@@ -47,6 +47,7 @@ from ..params import SceneParams
 from ..dem.protocols import LoadingProtocol
 from ..dem.scene import State
 from ..mechanics.pebble import count_network
+from ..mechanics.stability import compliance
 from ..mechanics.stiffness import NoContactsError, Stiffness, assemble, assemble_coo, dof_map, hyperstaticity
 
 __all__ = ["Probe", "probe_state", "quasistatic_ratio", "uses_solvers", "PROBE_LAPACK_MAX_DOFS", "load_rate_at", "overlap_with",
@@ -273,8 +274,7 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
     pr.delta = float(m.delta)
     pr.nf_dot_nv = _or_nan(m.nf_dot_nv)
     pr.v_along_vth, pr.cos_v_vth = quasistatic_ratio(v, vth)
-    nf = float(np.linalg.norm(fdot))
-    pr.compliance = float(np.linalg.norm(vth)) / nf if nf > 0 else math.nan
+    pr.compliance = compliance(vth, fdot)["compliance"]
     if dense:
         smallest = res.values[0] if res.values.size else math.nan
     pr.sigma_min = float(smallest)
