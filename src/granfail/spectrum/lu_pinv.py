@@ -42,7 +42,10 @@ class LuPinv(SubspaceMethod):
        the null spaces, so a block wider than the nullity captures all of it,
        with no Krylov multiplicity problem); one block solve per side, the
        bases by Gram matrices (:meth:`_null_basis`), N_L = N_R when A is
-       symmetric. They go to the driver as verified null bases
+       symmetric. A side with fewer directions under the cut than MUMPS has
+       null pivots is projected a second time (the solve's rounding can lift
+       a null direction above the cut); sides that still differ in size
+       raise. They go to the driver as verified null bases
        (:meth:`null_bases`).
     4. The largest singular triplets of ``A^+ = P_row G P_col`` are ``1/sigma``
        of the smallest nonzero ones of A; the right vectors of A^+ are the left
@@ -84,6 +87,7 @@ class LuPinv(SubspaceMethod):
         self.null = None
         self.pinv_solves = None
         self.block_size = None  # of step 4's block Krylov, once it has run
+        self.refined = 0  # sides whose null basis took step 3's second projection
         self.symmetric = is_symmetric(A, smax)
         # step 4 on a symmetric A: block Krylov (one MatMatSolve per step), defaults in the docstring
         self.knobs_block = {"on": knob(opts, "pinv_block", True), "size": knob(opts, "pinv_block_size", 0),
@@ -152,7 +156,7 @@ class LuPinv(SubspaceMethod):
         value by more than ``|A Q|_2``, Weyl). Blocks are freed as soon as they
         are used (each is n x (d + 4) doubles, 360 MB at N = 65536 near failure).
         """
-        A, n, cut = self.A, self.n, self.knobs.null_rtol * self.smax
+        A, n = self.A, self.n
         p = self.null_dim_mumps + 4
         # X is made in slices, once for A X and again for the subtraction, rather than kept through
         # the solve: the peak holds two n x p blocks here (A X and B), not four
@@ -170,9 +174,34 @@ class LuPinv(SubspaceMethod):
                 # per column (0.64 s at N = 65536 with 248 columns), where four already test G
                 c = min(4, p)
                 self._check_generalised_inverse(apply(A, B[:, :c]), AX_c_norm)
+        N, s = self._basis(B, transpose)
+        if N.shape[1] < self.null_dim_mumps:
+            # fewer directions under the cut than the factorisation has null pivots: the rounding of
+            # the solve G (A X) (about eps |G| |A X|, large once a nonzero sigma is small) can lift a
+            # true null direction above the cut (measured on a near-failure N = 4096 k: a null
+            # sigma of 4e-13 sigma_max came out at 1.7e-10, the cut 1e-10). Applying the projector
+            # once more removes that error: (I - G A)^2 = I - G A exactly, while the new rounding
+            # is eps |G| |A B|, with |A B| already at the first pass's error. The directions the
+            # first pass found are kept (they are the more accurate) and the second pass adds only
+            # what lies off them
+            with self.timer("null_refine"):
+                B -= self._solve_block(apply(A, B, transpose=transpose), transpose=transpose)
+                for _ in range(2):  # two classical Gram-Schmidt passes, as in range_basis
+                    B -= fmatmul(N, N.T @ B)
+            M, t = self._basis(B, transpose)
+            M = orthonormal(M - fmatmul(N, N.T @ M)) if M.shape[1] else M
+            N = np.hstack([N, M])
+            s = np.concatenate([s, np.linalg.norm(apply(A, M, transpose=transpose), axis=0)]) if M.shape[1] else s
+            self.refined += 1
+        return N, s
+
+    def _basis(self, B, transpose: bool):
+        """Step 3's basis from span(B): Q, the directions of B's range (above
+        :data:`~granfail.linalg.blocks.GRAM_RTOL`) under the cut, joined by those of the rest R of B
+        under the cut; (basis, |A q| of its columns)."""
+        A, cut = self.A, self.knobs.null_rtol * self.smax
         with self.timer("null_orthonormalise"):
             Q, R = range_basis(B)
-        del B
         s = np.linalg.norm(apply(A, Q, transpose=transpose), axis=0)
         if not np.sqrt(np.sum(s ** 2)) < cut:
             with self.timer("null_rayleigh_ritz"):
@@ -183,10 +212,20 @@ class LuPinv(SubspaceMethod):
         return np.hstack([Q, QR[:, sR < cut]]), np.concatenate([s, sR[sR < cut]])
 
     def _null_spaces(self):
-        """Step 3: orthonormal right and left null bases (one basis when A is symmetric)."""
+        """Step 3: orthonormal right and left null bases (one basis when A is symmetric).
+
+        A square A has as many left as right null vectors; bases of different sizes mean that one
+        side lost a direction to rounding even after the refinement of :meth:`_null_basis`, and the
+        method raises (``auto`` then falls back to ``cross_sinvert``) rather than hand a
+        pseudoinverse bases that do not border k."""
         with self.timer("null_spaces"):
             NR, sR = self._null_basis(False, 11)
             NL = NR if self.symmetric else self._null_basis(True, 13)[0]
+        if NL.shape[1] != NR.shape[1]:
+            raise SpectrumError(
+                f"lu_pinv: {NR.shape[1]} right and {NL.shape[1]} left null vectors under the cut "
+                f"{self.knobs.null_rtol:g} sigma_max ({self.null_dim_mumps} null pivots): a null direction of "
+                "one side is lost in rounding", "missed_null")
         return NR, NL, sR
 
     def _largest_of_pinv_block(self, NR, want, need):
@@ -293,6 +332,8 @@ class LuPinv(SubspaceMethod):
             out["pinv_solves"] = self.pinv_solves
         if self.block_size is not None:
             out["block_size"] = self.block_size
+        if self.refined:
+            out["null_refined"] = self.refined
         return out
 
     def destroy(self):
