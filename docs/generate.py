@@ -157,6 +157,8 @@ TRIGGER_NOTES = {
     "burst_window": "the burst try: the creep try with the background over this many time units (0: none)",
     "dynamics": "find the growing modes of the frozen-status dynamics just before and after the trigger "
                 "(the evidence of the divergence and flutter classes)",
+    "approach_points": "the stability measures along the loading on at most this many snapshots, from the "
+                       "loading start to t_trigger + 1 (0: none, else at least 2)",
 }
 ONSET_NOTES = {
     "ke_factor": "E_kin over its background that counts as the failure crossing",
@@ -317,6 +319,20 @@ SUMMARY_NOTES = {
                                      "where v_th k v_th <= 0)",
     "geometric_cancellation_at": "... just after the trigger",
     "geometric_cancellation_during": "... at t_trigger + 0.2",
+    "approach_points": "snapshots measured along the loading, from its start to t_trigger + 1 "
+                       "(TriggerOptions.approach_points; 0 when off)",
+    "approach_hill_lost": "first loading time with an admissible direction of negative second-order work "
+                          "(Hill's condition lost), as a fraction of t_trigger; null if never before the trigger",
+    "approach_hill_negative": "number of such directions (negative eigenvalues of sym(k_tot) on the admissible "
+                              "subspace) at the last snapshot before the trigger",
+    "approach_d2w_ratio": "v_th k_tot v_th / v_th v_th at the last snapshot before the trigger over its value at "
+                          "the loading start (0 at a limit point of the quasi-static branch)",
+    "approach_compliance_ratio": "|v_th| / |f_ext_dot| at the last snapshot before the trigger over its value at "
+                                 "the loading start",
+    "approach_avalanche_max_size": "largest avalanche of status changes (gap: the contact time) up to the trigger, "
+                                   "in status changes",
+    "approach_avalanche_max_extent": "largest radius of gyration of an avalanche up to the trigger, in mean "
+                                     "grain diameters",
     "trigger_analysis_time": "seconds of the trigger analysis",
     "localisation": "localisation measures (fields in the table below) or null",
 }
@@ -357,6 +373,8 @@ TRIGGER_JSON_NOTES = {
     "circuits_detail": "the circuit count just before the trigger, in full",
     "dynamics": "`before`, `after`: the growing modes of the frozen-status dynamics just before and after "
                 "the trigger (fields below), or null",
+    "approach": "the measures along the loading (`granfail.trigger.approach`): `t_trigger`, `gap` (the "
+                "avalanches' gap) and `points`, one per snapshot with the fields of `ApproachPoint`; or null",
     "series": "the probe series around the trigger: one list per probe field, plus `t_rel = t - t_trigger`",
     "budget": "the probes of each fit window (`total_fit`, `best_fit`), as `series`",
     "fine": "the replayed E_kin: `t` (loading time) and `ekin`",

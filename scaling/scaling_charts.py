@@ -42,7 +42,10 @@ ENSEMBLES = os.path.join(RESULTS, "ensembles")
 RATIO_KEYS = ("v_along_vth_before", "v_along_vth_at", "v_along_vth_during")
 #: the measures of the frozen-status dynamics and of the quasi-static branch at the trigger (summary keys)
 DYNAMIC_KEYS = ("growth_over_damping_before", "growth_over_damping_at", "compliance_before", "compliance_at",
-                "geometric_cancellation_before", "geometric_cancellation_at", "geometric_cancellation_during")
+                "geometric_cancellation_before", "geometric_cancellation_at", "geometric_cancellation_during",
+                # the measures along the loading (granfail.trigger.approach); ratios: medians in the table
+                "approach_hill_lost", "approach_hill_negative", "approach_d2w_ratio", "approach_compliance_ratio",
+                "approach_avalanche_max_size", "approach_avalanche_max_extent")
 
 #: N of the cluster sizing table
 SIZING_N = (16384, 65536, 262144, 1048576)
@@ -499,6 +502,17 @@ def markdown(data: dict) -> str:
         for key, label in (("geometric_cancellation_before", "-v_th k_geo v_th / v_th k v_th, t_trigger - 0.2, median"),
                            ("geometric_cancellation_at", "the same, just after, median"),
                            ("geometric_cancellation_during", "the same, t_trigger + 0.2, median")):
+            out.append(f"| {label} | " + " | ".join(
+                "-" if x[key]["median"] is None else f"{x[key]['median']:.3g} ({x[key]['n']})" for x in g) + " |")
+    if any(x["approach_d2w_ratio"]["n"] for x in g):
+        out += ["", "## The approach to failure (snapshots from the loading start to the trigger; medians, "
+                "with the number of packings)", "", head]
+        for key, label in (("approach_hill_lost", "Hill's condition first lost, fraction of t_trigger"),
+                           ("approach_hill_negative", "directions of negative second-order work before the trigger"),
+                           ("approach_d2w_ratio", "v_th k_tot v_th / v_th v_th, before the trigger over the start"),
+                           ("approach_compliance_ratio", "compliance, before the trigger over the start"),
+                           ("approach_avalanche_max_size", "largest avalanche up to the trigger, status changes"),
+                           ("approach_avalanche_max_extent", "its extent, radius of gyration / diameter")):
             out.append(f"| {label} | " + " | ".join(
                 "-" if x[key]["median"] is None else f"{x[key]['median']:.3g} ({x[key]['n']})" for x in g) + " |")
     out += ["", "## Cost per seed (median wall time, s, as run)", "", head]

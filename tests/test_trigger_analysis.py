@@ -528,3 +528,22 @@ def test_dynamic_probe_counts_the_growing_modes_of_the_whole_matrix(failed_run):
         assert d.n_divergent == np.count_nonzero(big & ~cx & (lam.real < 0))
         for basis, count in ((d.divergent_full, d.n_divergent), (d.flutter_full, 2 * d.n_flutter)):
             assert basis.shape[1] == count and np.allclose(basis.T @ basis, np.eye(count))
+
+
+def test_the_approach_series_covers_the_loading_and_its_events(failed_run):
+    # the measures along the loading: from the start to the trigger, every status change of that span
+    # counted once in the avalanches between consecutive snapshots
+    out, o = failed_run
+    with open(os.path.join(out, TRIGGER_NAME)) as fh:
+        d = json.load(fh)
+    ap = d["approach"]
+    pts = ap["points"]
+    assert 2 <= len(pts) <= TriggerOptions().approach_points == d["approach_points"]
+    assert pts[0]["t"] == 0.0 and all(p["ok"] for p in pts)
+    assert [p["t"] for p in pts] == sorted(p["t"] for p in pts)
+    assert max(p["t"] for p in pts if p["t"] <= d["t_trigger"]) >= d["t_trigger"] - 25.0
+    with RunFile(out) as rf:
+        et = rf.events.time - rf.t_start
+    assert sum(p["events"] for p in pts) == int(np.count_nonzero((et >= 0) & (et <= pts[-1]["t"])))
+    assert all(p["avalanche_max_size"] <= p["events"] for p in pts)
+    assert d["approach_d2w_ratio"] is not None and d["approach_compliance_ratio"] > 0

@@ -56,7 +56,9 @@ class TriggerOptions:
     the growing modes of the frozen-status dynamics just before and after the
     trigger (:mod:`.dynamics`), the evidence of the large-packing classes of
     :mod:`.classify` (off: those classes cannot fire and their summary keys
-    are null).
+    are null). ``approach_points``: the stability measures along the loading
+    on at most this many of the run's snapshots from the loading start to
+    just after the trigger (:mod:`.approach`; 0: none, else at least 2).
     """
 
     onset: OnsetCriterion = field(default_factory=OnsetCriterion)
@@ -80,6 +82,7 @@ class TriggerOptions:
     max_baseline_gap: float = 16.0
     burst_window: float = 5.0
     dynamics: bool = True
+    approach_points: int = 12
 
     def __post_init__(self):
         for k in ("fine_interval", "fine_before", "fine_after", "follow_interval", "table_offset",
@@ -92,8 +95,10 @@ class TriggerOptions:
             raise ParameterError(f"best_from={self.best_from!r}: must be in [0, 1)")
         if not isinstance(self.dynamics, bool):
             raise ParameterError(f"dynamics={self.dynamics!r}: must be true or false")
-        for k, lo in (("best_window", 3), ("budget_points", 1), ("lapack_max_dofs", 0)):
+        for k, lo in (("best_window", 3), ("budget_points", 1), ("lapack_max_dofs", 0), ("approach_points", 0)):
             check_int(k, getattr(self, k), minimum=lo)
+        if self.approach_points == 1:
+            raise ParameterError("approach_points=1: must be 0 (none) or at least 2 (the loading start and the trigger)")
 
     def onset_tries(self) -> list:
         """The onset criteria tried, in order, on the replayed window when
