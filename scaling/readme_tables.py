@@ -23,6 +23,8 @@ import re
 __all__ = ["page_blocks", "update_page", "MARKERS", "PAGE"]
 
 MARKERS = ("scaling-tables", "sizing")
+#: the heading of the optional section of the measures along the loading
+APPROACH = "The approach to failure (snapshots from the loading start to the trigger; medians, with the number of packings)"
 #: the page that holds the two blocks, relative to the repository
 PAGE = "docs/results/scaling.md"
 
@@ -52,6 +54,9 @@ def page_blocks(md: str) -> dict:
         "\n".join(kinds[:2] + [line for line in kinds if line.startswith("| compound ")]),
         "Mean +- standard error (number of packings with the value):",
         _table(_section(md, "Trigger, growth rate, localisation")),
+        *(["The approach to failure, from the snapshots between the loading start and the trigger (medians; the "
+           "number of packings analysed with it in brackets):", _table(_section(md, APPROACH))]
+          if "## " + APPROACH in md else []),
         "Median wall time per seed (s), as run (the costs are discussed below):",
         _table(cost), fits])
     sizing = _section(md, "Sizing for a cluster (per seed, extrapolated)")

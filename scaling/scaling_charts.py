@@ -34,6 +34,8 @@ import sys
 
 import numpy as np
 
+from readme_tables import APPROACH
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
 ENSEMBLES = os.path.join(RESULTS, "ensembles")
@@ -410,6 +412,24 @@ def chart_dynamics(data, path):
     _save(plt, fig, path)
 
 
+def chart_approach(data, path):
+    """The measures along the loading (granfail.trigger.approach) against N: mean +- s.e. per N."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 4, figsize=(18, 4.2))
+    g = [x for x in data["groups"] if x["approach_d2w_ratio"]["n"]]
+    for ax, key, label, log in ((axes[0], "approach_hill_lost", "Hill's condition first lost / t_trigger", False),
+                                (axes[1], "approach_d2w_ratio", "v_th k_tot v_th / v_th v_th: before trigger / start", True),
+                                (axes[2], "approach_compliance_ratio", "compliance: before trigger / start", True),
+                                (axes[3], "approach_avalanche_max_size", "largest avalanche up to the trigger", True)):
+        _mean_panel(ax, g, key, "mean +- s.e.")
+        if log:
+            ax.set_yscale("log")
+        ax.set_title(label, fontsize=9)
+        if not g:
+            ax.text(0.5, 0.5, "not in these summaries", ha="center", transform=ax.transAxes)
+    _save(plt, fig, path)
+
+
 def chart_cost(data, path):
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
@@ -505,8 +525,7 @@ def markdown(data: dict) -> str:
             out.append(f"| {label} | " + " | ".join(
                 "-" if x[key]["median"] is None else f"{x[key]['median']:.3g} ({x[key]['n']})" for x in g) + " |")
     if any(x["approach_d2w_ratio"]["n"] for x in g):
-        out += ["", "## The approach to failure (snapshots from the loading start to the trigger; medians, "
-                "with the number of packings)", "", head]
+        out += ["", "## " + APPROACH, "", head]
         for key, label in (("approach_hill_lost", "Hill's condition first lost, fraction of t_trigger"),
                            ("approach_hill_negative", "directions of negative second-order work before the trigger"),
                            ("approach_d2w_ratio", "v_th k_tot v_th / v_th v_th, before the trigger over the start"),
@@ -650,7 +669,7 @@ def main(argv=None) -> int:
         write_bytes_atomic(args.page, update_page(text, page_blocks(md)).encode())
     for name, fn in (("mechanisms", chart_mechanisms), ("null_modes", chart_null_modes), ("kinds", chart_kinds),
                      ("trigger", chart_trigger), ("localisation", chart_localisation), ("cost", chart_cost),
-                     ("dynamics", chart_dynamics)):
+                     ("dynamics", chart_dynamics), ("approach", chart_approach)):
         fn(data, os.path.join(args.out, f"scaling_{name}.png"))
     if args.json:
         emit_json(args.json, data)
