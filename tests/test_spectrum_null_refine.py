@@ -102,7 +102,6 @@ def test_a_near_failure_stiffness_whose_null_space_the_first_projection_lost():
     # default kernel, so the right basis had 8 vectors, the left 9, and the bordered solve for v_th
     # was singular. Whatever path a CPU takes, the bases must have that dimension and border k.
     import scipy.sparse as sp
-    from mpi4py import MPI
 
     from granfail.mechanics.modes import pinv_velocities
 
@@ -118,7 +117,5 @@ def test_a_near_failure_stiffness_whose_null_space_the_first_projection_lost():
     assert np.linalg.norm(k @ ns.right, axis=0).max() < cut
     assert np.linalg.norm(k.T @ ns.left, axis=0).max() < cut
     f = np.random.default_rng(5).standard_normal(k.shape[0])
-    # on a communicator: MUMPS (SuperLU, the path without one, is slow on a border this wide)
-    res = pinv_velocities(k, f, null_vectors=ns.right, left_null_vectors=ns.left, method="bordered",
-                          comm=MPI.COMM_SELF)
+    res = pinv_velocities(k, f, null_vectors=ns.right, left_null_vectors=ns.left, method="bordered")
     assert res.converged

@@ -266,7 +266,7 @@ def pinv_velocities(k, fdot: np.ndarray, null_vectors=None, left_null_vectors=No
     Methods:
 
     ``bordered`` (the default when both Z and Y are given): one sparse LU
-    (MUMPS through PETSc on ``comm``, SuperLU in scipy without PETSc) of
+    (MUMPS through PETSc on ``comm``, on this process alone without one) of
     ``[[k, Y], [Z^T, 0]]``, which is nonsingular when Z and Y span the
     null spaces. Its solution ``[v, lam]`` has ``lam = Y^T f``,
     ``k v = f - Y Y^T f`` (the part of f in range(k)) and ``Z^T v = 0``:
@@ -368,20 +368,15 @@ def _bordered_solve(k: sp.csr_matrix, f: np.ndarray, Z: np.ndarray, Y: np.ndarra
     n, d = k.shape[0], Z.shape[1]
     B = sp.bmat([[k, sp.csr_matrix(Y)], [sp.csr_matrix(Z.T), None]], format="csr")
     rhs = np.concatenate([f, np.zeros(d)])
-    bmax = float(abs(B).max())
     singular = ("the bordered matrix [[k, Y], [Z^T, 0]] is singular: the null bases given ({} vectors) do not "
                 "span the null space of k (is the null dimension right?)")
-    if comm is None:
-        lu = spla.splu(B.tocsc())
-        if np.abs(lu.U.diagonal()).min() <= BORDER_PIVOT_RTOL * bmax:
-            raise PinvError(singular.format(d))
-        x = lu.solve(rhs)
-        return x[:n], 1, bool(np.all(np.isfinite(x))), f"bordered LU (scipy SuperLU), border {d}"
     from ..linalg import runtime as _petsc
     from .stiffness import csr_to_petsc
     PETSc = _petsc.PETSc
     opts = _petsc.SolverOptions("granfail_pinv_", _PINV_DEFAULTS)
-    A = csr_to_petsc(B, comm)
+    # MUMPS even for one process: the border's d dense rows and columns defeat SuperLU's orderings
+    # (measured on an N = 4096 k with d = 9: 6.5 to 460 s for the factorisation, against about a second)
+    A = csr_to_petsc(B, comm if comm is not None else PETSc.COMM_SELF)
     x, b = A.createVecs()
     r0, r1 = b.getOwnershipRange()
     b.setArray(rhs[r0:r1])
