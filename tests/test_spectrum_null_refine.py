@@ -119,3 +119,29 @@ def test_a_near_failure_stiffness_whose_null_space_the_first_projection_lost():
     f = np.random.default_rng(5).standard_normal(k.shape[0])
     res = pinv_velocities(k, f, null_vectors=ns.right, left_null_vectors=ns.left, method="bordered")
     assert res.converged
+
+
+def test_an_extra_direction_on_one_side_beyond_the_pivots(case, monkeypatch):
+    # one side reports a direction more than the other and than MUMPS's count: a singular value at
+    # the cut, or a pivot MUMPS missed. The null spaces alone cannot tell and fall back; the whole
+    # spectrum keeps the smaller side's count, the larger side giving up its direction of largest
+    # |A^T q|, and the result is still the exact null space (in the case the patch makes, the extra
+    # direction is off the null space)
+    a, dense, Z, L, sv = case
+    orig = LuPinv._null_basis
+
+    def extra_left(self, transpose, seed, refine=None):
+        N, s = orig(self, transpose, seed, refine)
+        if not transpose:
+            return N, s
+        w = np.random.default_rng(9).standard_normal(N.shape[0])
+        w -= N @ (N.T @ w)
+        return np.column_stack([N, w / np.linalg.norm(w)]), np.append(s, 0.99 * self.knobs.null_rtol * self.smax)
+
+    monkeypatch.setattr(LuPinv, "_null_basis", extra_left)
+    res = smallest_singular_triplets(to_mat(a), nsv=5, method="lu_pinv")
+    assert res.details.get("null_trimmed") == 1 and res.null_dim == D
+    assert subspace_gap(L, res.left[:, :D]) <= _wedin(dense, res.left[:, :D], sv, True) + 1e-9
+    ns = null_spaces(to_mat(a))   # strict: refuses, and answers with the whole spectrum's null part
+    assert ns.method == "the null part of lu_pinv" and ns.dim == D
+    assert subspace_gap(L, ns.left) <= _wedin(dense, ns.left, sv, True) + 1e-9

@@ -405,7 +405,8 @@ def null_spaces(A, comm=None, options_prefix: str = "granfail_svd_", null_rtol: 
     (one LU with null pivots, the generalised-inverse check, the bases from the two oblique
     projectors), which is what a pseudoinverse needs and a small part of a whole spectrum's cost.
 
-    When the factorisation is no generalised inverse (MUMPS miscounted its null pivots) or a PETSc
+    When the factorisation is no generalised inverse (MUMPS miscounted its null pivots), the right
+    and left bases differ in size (a direction lost in rounding or missed by the pivots) or a PETSc
     error occurs, the null part of :func:`smallest_singular_triplets` (``auto``) is returned
     instead; its checks then apply. Options as for :func:`smallest_singular_triplets` under
     ``options_prefix`` (the ``lu_pinv`` ones).
@@ -420,7 +421,7 @@ def null_spaces(A, comm=None, options_prefix: str = "granfail_svd_", null_rtol: 
     try:
         solver = LuPinv(A, opts, knobs, smax, Timer())
         try:
-            NR, NL, s = solver._null_spaces()
+            NR, NL, s = solver._null_spaces(strict=True)
         finally:
             solver.destroy()
         return NullSpaces(NR, NL, np.asarray(s), smax, knobs.null_rtol, "lu_pinv null bases")

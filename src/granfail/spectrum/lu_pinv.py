@@ -44,8 +44,9 @@ class LuPinv(SubspaceMethod):
        bases by Gram matrices (:meth:`_null_basis`), N_L = N_R when A is
        symmetric. A side with fewer directions under the cut than MUMPS has
        null pivots is projected a second time (the solve's rounding can lift
-       a null direction above the cut); sides that still differ in size
-       raise. They go to the driver as verified null bases
+       a null direction above the cut); of sides that still differ in size
+       the larger keeps as many directions as the smaller has
+       (:meth:`_null_spaces`). They go to the driver as verified null bases
        (:meth:`null_bases`).
     4. The largest singular triplets of ``A^+ = P_row G P_col`` are ``1/sigma``
        of the smallest nonzero ones of A; the right vectors of A^+ are the left
@@ -88,6 +89,7 @@ class LuPinv(SubspaceMethod):
         self.pinv_solves = None
         self.block_size = None  # of step 4's block Krylov, once it has run
         self.refined = 0  # sides whose null basis took step 3's second projection
+        self.trimmed = 0  # directions the larger null basis gave up to match the other side's size
         self.symmetric = is_symmetric(A, smax)
         # step 4 on a symmetric A: block Krylov (one MatMatSolve per step), defaults in the docstring
         self.knobs_block = {"on": knob(opts, "pinv_block", True), "size": knob(opts, "pinv_block_size", 0),
@@ -139,8 +141,9 @@ class LuPinv(SubspaceMethod):
                 f"inverse of the matrix (|A G A x - A x| / |A x| = {err:.1e}); its null-pivot count is wrong. Use "
                 f"the default method cross_sinvert, or change -{self.opts.prefix}mumps_null_rtol", "factorisation")
 
-    def _null_basis(self, transpose: bool, seed: int):
-        """Step 3 for one side: (orthonormal basis of null(A) or null(A^T), the norms |A q| of its columns).
+    def _null_basis(self, transpose: bool, seed: int, refine: bool | None = None):
+        """Step 3 for one side: (orthonormal basis of null(A) or null(A^T), the norms |A q| of its columns);
+        ``refine`` True forces the second projection, False forbids it, None decides by the count.
 
         ``B = G A X - X`` spans the null space (``A B = A G A X - A X = 0``) and
         rounding. ``I - G A`` is an oblique projector, so B's null directions
@@ -175,7 +178,7 @@ class LuPinv(SubspaceMethod):
                 c = min(4, p)
                 self._check_generalised_inverse(apply(A, B[:, :c]), AX_c_norm)
         N, s = self._basis(B, transpose)
-        if N.shape[1] < self.null_dim_mumps:
+        if refine or (refine is None and N.shape[1] < self.null_dim_mumps):
             # fewer directions under the cut than the factorisation has null pivots: the rounding of
             # the solve G (A X) (about eps |G| |A X|, large once a nonzero sigma is small) can lift a
             # true null direction above the cut (measured on a near-failure N = 4096 k: a null
@@ -211,21 +214,42 @@ class LuPinv(SubspaceMethod):
         sR, QR, _ = rayleigh_ritz(A, R, transpose=transpose)
         return np.hstack([Q, QR[:, sR < cut]]), np.concatenate([s, sR[sR < cut]])
 
-    def _null_spaces(self):
+    def _null_spaces(self, strict: bool = False):
         """Step 3: orthonormal right and left null bases (one basis when A is symmetric).
 
-        A square A has as many left as right null vectors; bases of different sizes mean that one
-        side lost a direction to rounding even after the refinement of :meth:`_null_basis`, and the
-        method raises (``auto`` then falls back to ``cross_sinvert``) rather than hand a
-        pseudoinverse bases that do not border k."""
+        A square A has as many left as right null vectors. Bases of different sizes mean that one
+        side lost a direction to rounding, or that MUMPS missed a null pivot and one side still
+        caught its direction: the smaller side is projected a second time. If the sizes still
+        differ, the method raises (``missed_null``; ``auto`` falls back to ``cross_sinvert``) when
+        ``strict`` (the null spaces alone, :func:`~granfail.spectrum.driver.null_spaces`, which
+        have nothing else to find a missed direction by) or when the smaller side is below MUMPS's
+        count; otherwise the larger side keeps its directions of smallest ``|A q|``, as many as
+        the smaller has (``details()["null_trimmed"]``), and step 4 finds what a missed pivot left:
+        G inverts that direction, so its tiny singular value is among the largest of A^+ (measured
+        on a near-failure N = 16384 k: 42 pivots, 42 right and 43 left directions, and 44 null
+        values, two of them at 3e-12 and 5e-12 sigma_max from step 4)."""
         with self.timer("null_spaces"):
+            refined = self.refined
             NR, sR = self._null_basis(False, 11)
-            NL = NR if self.symmetric else self._null_basis(True, 13)[0]
-        if NL.shape[1] != NR.shape[1]:
-            raise SpectrumError(
-                f"lu_pinv: {NR.shape[1]} right and {NL.shape[1]} left null vectors under the cut "
-                f"{self.knobs.null_rtol:g} sigma_max ({self.null_dim_mumps} null pivots): a null direction of "
-                "one side is lost in rounding", "missed_null")
+            if self.symmetric:
+                return NR, NR, sR
+            right_refined, refined = self.refined > refined, self.refined
+            NL, sL = self._null_basis(True, 13)
+            left_refined = self.refined > refined
+            if NR.shape[1] < NL.shape[1] and not right_refined:
+                NR, sR = self._null_basis(False, 11, refine=True)
+            elif NL.shape[1] < NR.shape[1] and not left_refined:
+                NL, sL = self._null_basis(True, 13, refine=True)
+            d = min(NR.shape[1], NL.shape[1])
+            if NR.shape[1] != NL.shape[1] and (strict or d < self.null_dim_mumps):
+                raise SpectrumError(
+                    f"lu_pinv: {NR.shape[1]} right and {NL.shape[1]} left null vectors under the cut "
+                    f"{self.knobs.null_rtol:g} sigma_max ({self.null_dim_mumps} null pivots): a null direction "
+                    "of one side is lost in rounding or missed by the pivots", "missed_null")
+            if NR.shape[1] != NL.shape[1]:
+                self.trimmed = abs(NR.shape[1] - NL.shape[1])
+                keep_r, keep_l = np.argsort(sR, kind="stable")[:d], np.argsort(sL, kind="stable")[:d]
+                NR, sR, NL = NR[:, keep_r], sR[keep_r], NL[:, keep_l]
         return NR, NL, sR
 
     def _largest_of_pinv_block(self, NR, want, need):
@@ -334,6 +358,8 @@ class LuPinv(SubspaceMethod):
             out["block_size"] = self.block_size
         if self.refined:
             out["null_refined"] = self.refined
+        if self.trimmed:
+            out["null_trimmed"] = self.trimmed
         return out
 
     def destroy(self):
