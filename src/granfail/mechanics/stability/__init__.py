@@ -1,7 +1,8 @@
 """Stability measures for large packings along the whole approach to failure (docs/method/large-n.md):
 Hill's condition and the second-order work (:mod:`.hill`), flutter against the damping (:mod:`.flutter`),
 avalanches of status changes (:mod:`.avalanches`) and the non-affine motion (:mod:`.nonaffine`), on plain
-arrays and scipy.sparse matrices in the project's conventions (no import of the rest of granfail)."""
+arrays and scipy.sparse matrices in the project's conventions (of the rest of granfail only the PETSc
+runtime, for MUMPS factorisations of bordered matrices)."""
 from .common import (StabilityError, admissible_basis, annihilated_subspace, constraint_basis, dof_masses,
                      symmetric_part)
 from .hill import (HILL_LAPACK_MAX_DOFS, HillResult, compliance, hill_inertia, hill_spectrum,

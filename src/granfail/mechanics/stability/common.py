@@ -101,7 +101,10 @@ def annihilated_subspace(a, vectors, rtol: float = 1e-9) -> tuple[np.ndarray, np
     if Z.shape[1] == 0:
         return Z, Z
     scale = float(abs(a).sum(axis=1).max()) if sp.issparse(a) else float(np.abs(a).sum(axis=1).max())
-    _, sv, vt = np.linalg.svd(np.asarray(a @ Z), full_matrices=True)
+    aZ = np.asarray(a @ Z)
+    # the thin SVD: all of Z's directions are in vt while n >= d (the full one's left factor is n x n,
+    # 17 GB for an N = 16384 packing)
+    _, sv, vt = np.linalg.svd(aZ, full_matrices=aZ.shape[0] < aZ.shape[1])
     svf = np.zeros(Z.shape[1])
     svf[:sv.size] = sv
     null = svf <= rtol * scale
@@ -118,16 +121,108 @@ def symmetric_part(a):
     return 0.5 * (a + a.T)
 
 
+class _SchurSolve:
+    """Solves of ``[[A, L], [R^T, C]]`` by block elimination on a sparse LU of A alone:
+    ``x = A^-1 (b - L y)`` with ``(C - R^T A^-1 L) y = c - R^T A^-1 b``. The border's d dense
+    columns and rows then cost d solves and a d x d factorisation instead of fill in the LU (SuperLU
+    on the bordered matrix of an N = 16384 packing's flutter problem, d of order 10, took over
+    20 GB; on an N = 4096 k with d = 9 it took 6 to 460 s by ordering, against under a second)."""
+
+    def __init__(self, lu, L, R, S_lu, AiL):
+        self.lu, self.L, self.R, self.S_lu, self.AiL = lu, L, R, S_lu, AiL
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        from scipy.linalg import lu_solve
+        n = self.L.shape[0]
+        b, c = rhs[:n], rhs[n:]
+        Aib = self.lu.solve(np.ascontiguousarray(b))
+        y = lu_solve(self.S_lu, c - self.R.T @ Aib)
+        return np.concatenate([Aib - self.AiL @ y, y], axis=0)
+
+
+class _MumpsSolve:
+    """A MUMPS LU (petsc4py, this process alone) with a ``solve(rhs)`` for vectors and blocks;
+    raises StabilityError when MUMPS finds a pivot below ``null_tol`` (a singular matrix)."""
+
+    def __init__(self, B: sp.csr_matrix, null_tol: float, what: str):
+        from ...linalg.runtime import PETSc
+        self.n = B.shape[0]
+        self.A = PETSc.Mat().createAIJ(size=B.shape, csr=(B.indptr.astype(PETSc.IntType),
+                                                         B.indices.astype(PETSc.IntType), B.data),
+                                       comm=PETSc.COMM_SELF)
+        self.ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+        self.ksp.setOperators(self.A)
+        self.ksp.setType(PETSc.KSP.Type.PREONLY)
+        pc = self.ksp.getPC()
+        pc.setType(PETSc.PC.Type.LU)
+        pc.setFactorSolverType("mumps")
+        pc.setFactorSetUpSolverType()
+        F = pc.getFactorMatrix()
+        F.setMumpsIcntl(24, 1)
+        F.setMumpsCntl(3, null_tol)
+        self.ksp.setUp()
+        if F.getMumpsInfog(28) > 0:
+            self.destroy()
+            raise StabilityError(f"{what}: the bordered matrix is singular ({F.getMumpsInfog(28)} null pivots "
+                                 f"below {null_tol:.2e}); does the removed basis span the null space?")
+        self.x, self.b = self.A.createVecs()
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        r = np.asarray(rhs, float)
+        cols = r.reshape(self.n, -1)
+        out = np.empty_like(cols)
+        for j in range(cols.shape[1]):
+            self.b.setArray(cols[:, j])
+            self.ksp.solve(self.b, self.x)
+            out[:, j] = self.x.getArray()
+        return out.reshape(r.shape)
+
+    def destroy(self):
+        for obj in ("ksp", "A", "x", "b"):
+            if getattr(self, obj, None) is not None:
+                getattr(self, obj).destroy()
+                setattr(self, obj, None)
+
+    def __del__(self):
+        try:
+            self.destroy()
+        except Exception:  # interpreter shutdown: PETSc may be gone already
+            pass
+
+
 def _bordered_lu(A: sp.spmatrix, left: np.ndarray, right: np.ndarray, corner: np.ndarray, what: str):
-    """splu of ``[[A, left], [right^T, corner]]``; raises StabilityError if a
-    pivot is below 1e-13 max|B| (the border does not make it nonsingular)."""
+    """A factorisation of ``B = [[A, left], [right^T, corner]]`` with a ``solve(rhs)``; raises
+    StabilityError if B is singular to 1e-13 of max|B| (the border does not make it nonsingular).
+
+    When A's own sparse LU has no pivot below that (a shifted problem away from the removed
+    motions: Hill), the border is eliminated (:class:`_SchurSolve`); otherwise (A singular, the
+    border needed to make B nonsingular: flutter's shift near 0, the quasi-static velocity) the
+    whole of B is factored by MUMPS (:class:`_MumpsSolve`). Without a border: SuperLU of A."""
+    from scipy.linalg import lu_factor
     n, d = A.shape[0], left.shape[1]
+    Ac = sp.csc_matrix(A)
+    amax = float(abs(Ac).max()) if Ac.nnz else 1.0
+    bmax = max(amax, float(np.abs(left).max()) if d else 0.0, float(np.abs(right).max()) if d else 0.0,
+               float(np.abs(corner).max()) if d else 0.0)
     if d:
-        B = sp.bmat([[sp.csr_matrix(A), sp.csr_matrix(left)],
-                     [sp.csr_matrix(right.T), sp.csr_matrix(corner)]], format="csc")
-    else:
-        B = sp.csc_matrix(A)
-    bmax = float(abs(B).max()) if B.nnz else 1.0
+        try:
+            lu = spla.splu(Ac)
+        except RuntimeError:
+            lu = None
+        if lu is not None and np.abs(lu.U.diagonal()).min() > 1e-13 * bmax:
+            AiL = lu.solve(np.asfortranarray(left))
+            S = np.asarray(corner, float) - right.T @ AiL
+            S_lu = lu_factor(S)
+            if np.abs(np.diag(S_lu[0])).min() <= 1e-13 * max(float(np.abs(S).max()), bmax):
+                raise StabilityError(f"{what}: the bordered matrix is singular (its Schur complement on the "
+                                     "border is); does the removed basis span the null space?")
+            return _SchurSolve(lu, left, right, S_lu, AiL), n, d
+        B = sp.bmat([[Ac, sp.csr_matrix(left)],
+                     [sp.csr_matrix(right.T), sp.csr_matrix(corner)]], format="csr")
+        # a singular A needs its border inside the factorisation: MUMPS, whose orderings cope with
+        # the d dense rows and columns that defeat SuperLU's
+        return _MumpsSolve(B, 1e-13 * bmax, what), n, d
+    B = Ac
     try:
         lu = spla.splu(B)
     except RuntimeError as e:  # "Factor is exactly singular"
