@@ -140,7 +140,26 @@ def gather(folders) -> dict:
     # folders inside the repository by their path from its root: the file is the same in any checkout
     root = os.path.dirname(HERE)
     names = [os.path.relpath(f, root) if os.path.abspath(f).startswith(root + os.sep) else f for f in folders]
-    return {"folders": names, "groups": groups, "fits": fits, "sizing": sizing(groups, fits)}
+    return {"folders": names, "groups": groups, "fits": fits, "sizing": sizing(groups, fits),
+            "unclassified": unclassified_rows(summaries)}
+
+
+#: from this N on the scaling tables list every unclassified packing with what its summary measured
+UNCLASSIFIED_FROM_N = 1024
+#: (summary key, column head) of that list
+UNCLASSIFIED_COLUMNS = (("trigger_kind", "kind"), ("null_modes_at", "null modes at"),
+                        ("divergent_modes_at", "divergent modes at"), ("flutter_pairs_at", "flutter pairs at"),
+                        ("cos_v_vth_during", "cos(v, v_th) +0.2"), ("v_along_vth_during", "v along v_th +0.2"),
+                        ("geometric_cancellation_at", "geometric share at"),
+                        ("approach_d2w_ratio", "d2W ratio"), ("approach_compliance_ratio", "compliance ratio"))
+
+
+def unclassified_rows(summaries) -> list:
+    """The unclassified packings from UNCLASSIFIED_FROM_N on: N, seed and the columns of
+    UNCLASSIFIED_COLUMNS (why each stays: what the rules and the large-packing test measured)."""
+    rows = [{"n": s["n"], "seed": s.get("seed"), **{k: s.get(k) for k, _ in UNCLASSIFIED_COLUMNS}}
+            for s in summaries if s.get("n", 0) >= UNCLASSIFIED_FROM_N and s.get("trigger_mechanism") == "unclassified"]
+    return sorted(rows, key=lambda r: (r["n"], r["seed"] if r["seed"] is not None else -1))
 
 
 #: probes of the costliest trigger analysis: 40 later status changes examined
@@ -534,6 +553,14 @@ def markdown(data: dict) -> str:
                            ("approach_avalanche_max_extent", "its extent, radius of gyration / diameter")):
             out.append(f"| {label} | " + " | ".join(
                 "-" if x[key]["median"] is None else f"{x[key]['median']:.3g} ({x[key]['n']})" for x in g) + " |")
+    if data.get("unclassified"):
+        out += ["", f"## Unclassified packings from N = {UNCLASSIFIED_FROM_N} on", "",
+                "| N | seed | " + " | ".join(h for _, h in UNCLASSIFIED_COLUMNS) + " |",
+                "|---|---|" + "---|" * len(UNCLASSIFIED_COLUMNS)]
+        for r in data["unclassified"]:
+            cells = [("-" if r[k] is None else f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]))
+                     for k, _ in UNCLASSIFIED_COLUMNS]
+            out.append(f"| {r['n']} | {r['seed']} | " + " | ".join(cells) + " |")
     out += ["", "## Cost per seed (median wall time, s, as run)", "", head]
     for key, label in (("cost_dem", "DEM"), ("cost_analysis", "trigger analysis"), ("steps", "steps")):
         out.append(f"| {label} | " + " | ".join(
