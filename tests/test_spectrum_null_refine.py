@@ -130,12 +130,13 @@ def test_an_extra_direction_on_one_side_beyond_the_pivots(case, monkeypatch):
     orig = LuPinv._null_basis
 
     def extra_left(self, transpose, seed, refine=None):
-        N, s = orig(self, transpose, seed, refine)
+        N, s, refined = orig(self, transpose, seed, refine)
         if not transpose:
-            return N, s
+            return N, s, refined
         w = np.random.default_rng(9).standard_normal(N.shape[0])
         w -= N @ (N.T @ w)
-        return np.column_stack([N, w / np.linalg.norm(w)]), np.append(s, 0.99 * self.knobs.null_rtol * self.smax)
+        return (np.column_stack([N, w / np.linalg.norm(w)]), np.append(s, 0.99 * self.knobs.null_rtol * self.smax),
+                refined)
 
     monkeypatch.setattr(LuPinv, "_null_basis", extra_left)
     res = smallest_singular_triplets(to_mat(a), nsv=5, method="lu_pinv")

@@ -143,7 +143,8 @@ class LuPinv(SubspaceMethod):
 
     def _null_basis(self, transpose: bool, seed: int, refine: bool | None = None):
         """Step 3 for one side: (orthonormal basis of null(A) or null(A^T), the norms |A q| of its columns);
-        ``refine`` True forces the second projection, False forbids it, None decides by the count.
+        ``refine`` True forces the second projection, False forbids it, None decides by the count;
+        the third item says whether it ran.
 
         ``B = G A X - X`` spans the null space (``A B = A G A X - A X = 0``) and
         rounding. ``I - G A`` is an oblique projector, so B's null directions
@@ -191,12 +192,13 @@ class LuPinv(SubspaceMethod):
                 B -= self._solve_block(apply(A, B, transpose=transpose), transpose=transpose)
                 for _ in range(2):  # two classical Gram-Schmidt passes, as in range_basis
                     B -= fmatmul(N, N.T @ B)
-            M, t = self._basis(B, transpose)
+            M = self._basis(B, transpose)[0]
             M = orthonormal(M - fmatmul(N, N.T @ M)) if M.shape[1] else M
             N = np.hstack([N, M])
             s = np.concatenate([s, np.linalg.norm(apply(A, M, transpose=transpose), axis=0)]) if M.shape[1] else s
             self.refined += 1
-        return N, s
+            return N, s, True
+        return N, s, False
 
     def _basis(self, B, transpose: bool):
         """Step 3's basis from span(B): Q, the directions of B's range (above
@@ -229,17 +231,14 @@ class LuPinv(SubspaceMethod):
         on a near-failure N = 16384 k: 42 pivots, 42 right and 43 left directions, and 44 null
         values, two of them at 3e-12 and 5e-12 sigma_max from step 4)."""
         with self.timer("null_spaces"):
-            refined = self.refined
-            NR, sR = self._null_basis(False, 11)
+            NR, sR, right_refined = self._null_basis(False, 11)
             if self.symmetric:
                 return NR, NR, sR
-            right_refined, refined = self.refined > refined, self.refined
-            NL, sL = self._null_basis(True, 13)
-            left_refined = self.refined > refined
+            NL, sL, left_refined = self._null_basis(True, 13)
             if NR.shape[1] < NL.shape[1] and not right_refined:
-                NR, sR = self._null_basis(False, 11, refine=True)
+                NR, sR, _ = self._null_basis(False, 11, refine=True)
             elif NL.shape[1] < NR.shape[1] and not left_refined:
-                NL, sL = self._null_basis(True, 13, refine=True)
+                NL, sL, _ = self._null_basis(True, 13, refine=True)
             d = min(NR.shape[1], NL.shape[1])
             if NR.shape[1] != NL.shape[1] and (strict or d < self.null_dim_mumps):
                 raise SpectrumError(

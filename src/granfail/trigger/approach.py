@@ -39,10 +39,8 @@ from ..mechanics import stability as st
 from ..mechanics.modes import load_rate_vector, pinv_velocities, trivial_motions, velocity_vector
 from ..mechanics.stiffness import assemble, assemble_coo, dof_map
 from ..params import contact_time
-from ..spectrum import dense_singular_triplets, null_spaces
-
-#: LAPACK's SVD for the null space up to this many DOFs (the probes' limit)
-APPROACH_LAPACK_MAX_DOFS = 200
+from ..spectrum import dense_spectrum_and_pinv, null_spaces
+from .probe import PROBE_LAPACK_MAX_DOFS, quasistatic_ratio
 
 
 @dataclass
@@ -125,7 +123,7 @@ def approach_points(times: np.ndarray, t_trigger: float, max_points: int, after:
     return sorted(chosen | set(last), key=lambda q: times[q])
 
 
-def measure_state(state, params, eps: float, lapack_max_dofs: int = APPROACH_LAPACK_MAX_DOFS) -> ApproachPoint:
+def measure_state(state, params, eps: float, lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS) -> ApproachPoint:
     """:class:`ApproachPoint` of one state (no avalanches: they need the events, see
     :func:`approach_series`). A state without enough contacts gives ``ok = False`` with the reason."""
     pt = ApproachPoint(t=math.nan)
@@ -140,10 +138,10 @@ def measure_state(state, params, eps: float, lapack_max_dofs: int = APPROACH_LAP
     law = params.contact
     f = load_rate_vector(dofs, eps)
     if dofs.size <= lapack_max_dofs:
+        # the null space and v_th from one SVD, as the probes' dense path
         k, kg = assemble_coo(net, law, dofs)
-        r = dense_singular_triplets(k.toarray(), 6)
-        Z, Y = r.right[:, :r.null_dim], r.left[:, :r.null_dim]
-        vth = pinv_velocities(k, f, null_vectors=Z, left_null_vectors=Y).v
+        r, vth = dense_spectrum_and_pinv(k, f, 6)
+        Z = r.right[:, :r.null_dim]
     else:
         stf = assemble(net, law)
         try:
@@ -159,9 +157,7 @@ def measure_state(state, params, eps: float, lapack_max_dofs: int = APPROACH_LAP
     w = st.path_second_order_work(k, kg, vth, f)
     pt.d2w_vth = float(w["d2w_over_vv"])
     pt.compliance = float(st.compliance(vth, f)["compliance"])
-    v = velocity_vector(state, dofs)
-    nv, nth = float(np.linalg.norm(v)), float(np.linalg.norm(vth))
-    pt.cos_v_vth = float(v @ vth) / (nv * nth) if nv > 0 and nth > 0 else math.nan
+    pt.cos_v_vth = quasistatic_ratio(velocity_vector(state, dofs), vth)[1]
     g = dofs.grains
     pt.nonaffine = float(st.nonaffine_field(state.pos[g], state.vel[g])[1]["fraction"])
     return pt

@@ -142,9 +142,11 @@ class _SchurSolve:
 
 class _MumpsSolve:
     """A MUMPS LU (petsc4py, this process alone) with a ``solve(rhs)`` for vectors and blocks;
-    raises StabilityError when MUMPS finds a pivot below ``null_tol`` (a singular matrix)."""
+    raises StabilityError when MUMPS finds a null pivot, one whose row is below ``null_rtol`` times
+    the matrix's norm (:func:`granfail.linalg.blocks.mumps_null_pivot_detection`: a singular matrix)."""
 
-    def __init__(self, B: sp.csr_matrix, null_tol: float, what: str):
+    def __init__(self, B: sp.csr_matrix, null_rtol: float, what: str):
+        from ...linalg.blocks import mumps_null_pivot_detection
         from ...linalg.runtime import PETSc
         self.n = B.shape[0]
         self.A = PETSc.Mat().createAIJ(size=B.shape, csr=(B.indptr.astype(PETSc.IntType),
@@ -156,15 +158,12 @@ class _MumpsSolve:
         pc = self.ksp.getPC()
         pc.setType(PETSc.PC.Type.LU)
         pc.setFactorSolverType("mumps")
-        pc.setFactorSetUpSolverType()
-        F = pc.getFactorMatrix()
-        F.setMumpsIcntl(24, 1)
-        F.setMumpsCntl(3, null_tol)
+        F = mumps_null_pivot_detection(pc, null_rtol)
         self.ksp.setUp()
         if F.getMumpsInfog(28) > 0:
             self.destroy()
             raise StabilityError(f"{what}: the bordered matrix is singular ({F.getMumpsInfog(28)} null pivots "
-                                 f"below {null_tol:.2e}); does the removed basis span the null space?")
+                                 f"below {null_rtol:g} of its norm); does the removed basis span the null space?")
         self.x, self.b = self.A.createVecs()
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
@@ -221,7 +220,7 @@ def _bordered_lu(A: sp.spmatrix, left: np.ndarray, right: np.ndarray, corner: np
                      [sp.csr_matrix(right.T), sp.csr_matrix(corner)]], format="csr")
         # a singular A needs its border inside the factorisation: MUMPS, whose orderings cope with
         # the d dense rows and columns that defeat SuperLU's
-        return _MumpsSolve(B, 1e-13 * bmax, what), n, d
+        return _MumpsSolve(B, 1e-13, what), n, d
     B = Ac
     try:
         lu = spla.splu(B)
