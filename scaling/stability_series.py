@@ -5,9 +5,9 @@
 
 For each snapshot (loading time 0 to the detected failure; ``--after``
 keeps the later ones too) it assembles k and k_geo on the force network
-(rattlers out, walls in), finds the null space of k (LAPACK up to 200 DOFs,
-else granfail.spectrum.smallest_singular_triplets) and v_th = k^+ f_ext_dot
-(granfail.mechanics.modes.pinv_velocities), and records:
+(rattlers out, walls in), finds the null space of k and v_th = k^+ f_ext_dot
+as the trigger analysis's measures along the loading do
+(granfail.trigger.approach.quasistatic_state), and records:
 
 * Hill / second-order work: the smallest eigenvalues of sym(k_tot) and of
   sym(k) on the admissible subspace (trivial motions and the null space of k
@@ -46,14 +46,11 @@ from granfail.dem.contacts import OPEN, STICKING, contact_network, is_sliding
 from granfail.io.config import loading_protocol_from_dict
 from granfail.io.runfile import RunFile
 from granfail.mechanics import stability as st
-from granfail.mechanics.modes import (classify_null_modes, load_rate_vector, pinv_velocities, trivial_motions,
-                                      velocity_vector)
-from granfail.mechanics.stiffness import assemble, assemble_coo, dof_map
+from granfail.mechanics.modes import classify_null_modes, trivial_motions, velocity_vector
+from granfail.mechanics.stiffness import assemble_coo, dof_map
 from granfail.params import contact_time
-from granfail.spectrum import dense_singular_triplets, smallest_singular_triplets
+from granfail.trigger.approach import quasistatic_state
 from provenance import provenance
-
-DENSE_SVD_LIMIT = 200
 
 
 def _f(x):
@@ -62,20 +59,6 @@ def _f(x):
         return None
     x = float(x)
     return x if math.isfinite(x) else None
-
-
-def null_space(net, dofs, law):
-    """(k, k_geo, right null basis, left null basis) of k; dense SVD for small systems."""
-    if dofs.size <= DENSE_SVD_LIMIT:
-        k, kg = assemble_coo(net, law, dofs)
-        r = dense_singular_triplets(k.toarray(), 6)
-        return k, kg, r.right[:, :r.null_dim], r.left[:, :r.null_dim]
-    stf = assemble(net, law)
-    try:
-        r = smallest_singular_triplets(stf.k, nsv=10)
-        return stf.k_csr, stf.k_geo_csr, r.right[:, :r.null_dim], r.left[:, :r.null_dim]
-    finally:
-        stf.destroy()
 
 
 def measure(state, params, eps, n_flutter=30, dense_check=False) -> tuple[dict, dict]:
@@ -89,13 +72,12 @@ def measure(state, params, eps, n_flutter=30, dense_check=False) -> tuple[dict, 
     closed = state.contact_status != OPEN
     rec["n_contacts"] = int(np.count_nonzero(closed))
     rec["n_sliding"] = int(np.count_nonzero(is_sliding(state.contact_status[closed])))
-    k, kg, Z, Y = null_space(net, dofs, law)
+    q = quasistatic_state(net, dofs, params, eps)
+    k, kg, Z, vth, f = q.k, q.k_geo, q.Z, q.vth, q.fdot
     kt = (k + kg).tocsr()
     modes = classify_null_modes(Z, net, dofs)
     T = trivial_motions(net, dofs)
     rec["null"] = modes.counts
-    f = load_rate_vector(dofs, eps)
-    vth = pinv_velocities(k, f, null_vectors=Z, left_null_vectors=Y).v
     cost["matrices_null_space_vth"] = time.perf_counter() - t
 
     # (a) Hill's condition and second-order work

@@ -44,6 +44,7 @@ from ..io.config import loading_protocol_from_dict
 from ..dem.contacts import STATUS_NAMES, contact_network, find_rattlers
 from ..dem.protocols import loading_force
 from ..io.runfile import RunFile
+from ..mechanics.pebble import PebbleTracker
 from ..mechanics.stiffness import hyperstaticity
 from .budget import contributions
 from .changes import StatusChange, change_kind, net_changes, trigger_kind
@@ -96,6 +97,7 @@ class _Analysis:
         self.proto = loading_protocol_from_dict(rf.meta.get("loading", {}))
         self.t_start = rf.t_start
         self.dt = self.params.time_step
+        self.pebbles = PebbleTracker()  # the probes made here; a ProbeGroup counts with its own
 
     def probe(self, state, spectrum=False) -> Probe:
         if self.interrupt is not None and self.interrupt():
@@ -105,7 +107,7 @@ class _Analysis:
             return self.group.probe(state, self.params, self.proto, self.t_start, spectrum=spectrum,
                                     lapack_max_dofs=self.o.lapack_max_dofs)
         return probe_state(state, self.params, self.proto, self.t_start, spectrum=spectrum,
-                           lapack_max_dofs=self.o.lapack_max_dofs, comm=self.comm)
+                           lapack_max_dofs=self.o.lapack_max_dofs, comm=self.comm, pebbles=self.pebbles)
 
     def probe_many(self, states: list, spectrum=False) -> list:
         """The probes of independent states (one ``spectrum`` flag, or one per
@@ -113,7 +115,11 @@ class _Analysis:
         ranks (:meth:`.group.ProbeGroup.probe_many`), else one by one."""
         flags = spectrum_flags(spectrum, len(states))
         if self.group is None or self.group.work != "probes":
-            return [self.probe(s, spectrum=f) for s, f in zip(states, flags)]
+            # in time order, so that each mechanism count is made from the nearest state before it
+            out: list = [None] * len(states)
+            for k in sorted(range(len(states)), key=lambda k: float(states[k].time)):
+                out[k] = self.probe(states[k], spectrum=flags[k])
+            return out
         if self.interrupt is not None and self.interrupt():
             raise TriggerInterrupted(f"trigger analysis interrupted after {self.probes_made} probe(s)")
         self.probes_made += len(states)

@@ -42,6 +42,9 @@ from ..params import contact_time
 from ..spectrum import dense_spectrum_and_pinv, null_spaces
 from .probe import PROBE_LAPACK_MAX_DOFS, quasistatic_ratio
 
+__all__ = ["ApproachPoint", "ApproachSeries", "QuasiStatic", "approach_points", "quasistatic_state", "measure_state",
+           "approach_series"]
+
 
 @dataclass
 class ApproachPoint:
@@ -123,6 +126,40 @@ def approach_points(times: np.ndarray, t_trigger: float, max_points: int, after:
     return sorted(chosen | set(last), key=lambda q: times[q])
 
 
+@dataclass
+class QuasiStatic:
+    """A state's force network, its matrices and its quasi-static velocity: k and k_geo (CSR, on
+    the DOF map's DOFs), the right null basis ``Z`` of k and ``v_th = k^+ f_ext_dot`` (Eq. 23)."""
+
+    net: object
+    dofs: object
+    k: object
+    k_geo: object
+    Z: np.ndarray
+    vth: np.ndarray
+    fdot: np.ndarray
+
+
+def quasistatic_state(net, dofs, params, eps: float, lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS) -> QuasiStatic:
+    """:class:`QuasiStatic` of a force network with contacts: up to ``lapack_max_dofs`` the null
+    space and v_th from one SVD (as the probes' dense path), else MUMPS's null spaces
+    (:func:`~granfail.spectrum.null_spaces`) and the bordered solve."""
+    law = params.contact
+    f = load_rate_vector(dofs, eps)
+    if dofs.size <= lapack_max_dofs:
+        k, kg = assemble_coo(net, law, dofs)
+        r, vth = dense_spectrum_and_pinv(k, f, 6)
+        Z = r.right[:, :r.null_dim]
+        return QuasiStatic(net, dofs, k.tocsr(), kg.tocsr(), Z, vth, f)
+    stf = assemble(net, law)
+    try:
+        ns = null_spaces(stf.k, options_prefix="granfail_trigger_svd_")
+        vth = pinv_velocities(stf, f, null_vectors=ns.right, left_null_vectors=ns.left).v
+        return QuasiStatic(net, dofs, stf.k_csr, stf.k_geo_csr, ns.right, vth, f)
+    finally:
+        stf.destroy()
+
+
 def measure_state(state, params, eps: float, lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS) -> ApproachPoint:
     """:class:`ApproachPoint` of one state (no avalanches: they need the events, see
     :func:`approach_series`). A state without enough contacts gives ``ok = False`` with the reason."""
@@ -135,29 +172,14 @@ def measure_state(state, params, eps: float, lapack_max_dofs: int = PROBE_LAPACK
     if dofs.size == 0 or net.i.size == 0:
         pt.ok, pt.why = False, "no contacts in the force network"
         return pt
-    law = params.contact
-    f = load_rate_vector(dofs, eps)
-    if dofs.size <= lapack_max_dofs:
-        # the null space and v_th from one SVD, as the probes' dense path
-        k, kg = assemble_coo(net, law, dofs)
-        r, vth = dense_spectrum_and_pinv(k, f, 6)
-        Z = r.right[:, :r.null_dim]
-    else:
-        stf = assemble(net, law)
-        try:
-            ns = null_spaces(stf.k, options_prefix="granfail_trigger_svd_")
-            Z = ns.right
-            vth = pinv_velocities(stf, f, null_vectors=Z, left_null_vectors=ns.left).v
-            k, kg = stf.k_csr, stf.k_geo_csr
-        finally:
-            stf.destroy()
-    pt.null_dim = int(Z.shape[1])
-    kt = (k + kg).tocsr()
-    pt.hill_negative = st.hill_inertia(kt, remove=[trivial_motions(net, dofs), Z])[0]
-    w = st.path_second_order_work(k, kg, vth, f)
+    q = quasistatic_state(net, dofs, params, eps, lapack_max_dofs)
+    pt.null_dim = int(q.Z.shape[1])
+    kt = (q.k + q.k_geo).tocsr()
+    pt.hill_negative = st.hill_inertia(kt, remove=[trivial_motions(net, dofs), q.Z])[0]
+    w = st.path_second_order_work(q.k, q.k_geo, q.vth, q.fdot)
     pt.d2w_vth = float(w["d2w_over_vv"])
-    pt.compliance = float(st.compliance(vth, f)["compliance"])
-    pt.cos_v_vth = quasistatic_ratio(velocity_vector(state, dofs), vth)[1]
+    pt.compliance = float(st.compliance(q.vth, q.fdot)["compliance"])
+    pt.cos_v_vth = quasistatic_ratio(velocity_vector(state, dofs), q.vth)[1]
     g = dofs.grains
     pt.nonaffine = float(st.nonaffine_field(state.pos[g], state.vel[g])[1]["fraction"])
     return pt

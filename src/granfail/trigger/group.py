@@ -49,6 +49,7 @@ because their checks use replicated data.)
 from __future__ import annotations
 
 from ..parallel import POLL, mpi_comm, receive, send_to_helpers
+from ..mechanics.pebble import PebbleTracker
 from .probe import PROBE_LAPACK_MAX_DOFS, Probe, probe_state, uses_solvers
 
 __all__ = ["ProbeGroup", "PeerProbeError", "serve", "collective", "check_group_work", "spectrum_flags", "GROUP_WORK", "TAG",
@@ -122,14 +123,14 @@ class _Agreements:
             raise _PeerFailed()
 
 
-def _probe_together(comm, state, kw) -> Probe:
+def _probe_together(comm, state, kw, pebbles=None) -> Probe:
     """One sparse probe on every rank of ``comm`` (rank 0 and its helpers
     alike); raises this rank's exception, else the first other rank's as a
     RuntimeError naming it."""
     agree = _Agreements(comm)
     err, pr, told = None, None, False
     try:
-        pr = probe_state(state, comm=comm, before_solves=agree.before_solves, **kw)
+        pr = probe_state(state, comm=comm, before_solves=agree.before_solves, pebbles=pebbles, **kw)
     except _PeerFailed:
         pass
     except Exception as e:  # reported to the others below, then raised
@@ -158,15 +159,16 @@ class ProbeGroup:
         self.closed = False
         self.shared = 0  # probes solved together on the group ("solves")
         self.handed_out = 0  # probes made whole by another rank of the group ("probes")
+        self.pebbles = PebbleTracker()  # this rank's mechanism counts, each from the last
 
     def probe(self, state, params, protocol, t_start: float, spectrum: bool = False,
               lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS) -> Probe:
         """One probe: with ``"solves"`` on the whole group (when it has solves), else on rank 0 alone."""
         kw = dict(params=params, protocol=protocol, t_start=t_start, spectrum=spectrum, lapack_max_dofs=lapack_max_dofs)
         if self.work == "probes" or self.comm.Get_size() == 1 or not uses_solvers(state, lapack_max_dofs):
-            return probe_state(state, **kw)
+            return probe_state(state, pebbles=self.pebbles, **kw)
         send_to_helpers(self.comm, ("probe", state, kw), TAG)
-        pr = _probe_together(self.comm, state, kw)
+        pr = _probe_together(self.comm, state, kw, self.pebbles)
         self.shared += 1
         return pr
 
@@ -182,7 +184,8 @@ class ProbeGroup:
             return [self.probe(s, params, protocol, t_start, spectrum=f, lapack_max_dofs=lapack_max_dofs)
                     for s, f in zip(states, flags)]
         kw = dict(params=params, protocol=protocol, t_start=t_start, lapack_max_dofs=lapack_max_dofs)
-        share = {r: list(range(r, len(states), size)) for r in range(size)}
+        # each rank's share in time order: its mechanism counts are made each from the last
+        share = {r: sorted(range(r, len(states), size), key=lambda k: float(states[k].time)) for r in range(size)}
         helpers = [r for r in range(1, size) if share[r]]
         for r in helpers:  # first the helpers' shares, so that they work while rank 0 does its own
             self.comm.send(("batch", [(states[k], flags[k]) for k in share[r]], kw), dest=r, tag=TAG)
@@ -190,7 +193,7 @@ class ProbeGroup:
         mine = None
         try:
             for k in share[0]:
-                out[k] = probe_state(states[k], spectrum=flags[k], **kw)
+                out[k] = probe_state(states[k], spectrum=flags[k], pebbles=self.pebbles, **kw)
         except Exception as e:  # raised once every helper has answered: each answers exactly once
             mine = e
         theirs = None
@@ -227,6 +230,7 @@ def serve(comm, poll: float = POLL) -> int:
     its :class:`ProbeGroup` is closed; the number of probes joined."""
     comm = mpi_comm(comm)
     done = 0
+    pebbles = PebbleTracker()
     while True:
         msg = receive(comm, 0, TAG, poll)
         if msg[0] == "stop":
@@ -234,7 +238,7 @@ def serve(comm, poll: float = POLL) -> int:
         if msg[0] == "batch":  # whole probes, on this rank alone: the Probes (or the error) go back
             _, items, kw = msg
             try:
-                reply = ("ok", [probe_state(state, spectrum=flag, **kw) for state, flag in items])
+                reply = ("ok", [probe_state(state, spectrum=flag, pebbles=pebbles, **kw) for state, flag in items])
             except Exception as e:  # noqa: BLE001 - rank 0 raises it, naming this rank
                 reply = ("error", _one_line(e))
             comm.send(reply, dest=0, tag=REPLY_TAG)
@@ -242,7 +246,7 @@ def serve(comm, poll: float = POLL) -> int:
             continue
         _, state, kw = msg
         try:
-            _probe_together(comm, state, kw)  # rank 0 keeps the result
+            _probe_together(comm, state, kw, pebbles)  # rank 0 keeps the result
         except Exception:  # noqa: BLE001 - rank 0 has been told, through the agreements, and reports it
             pass
         done += 1

@@ -46,7 +46,7 @@ from .dynamics import mode_overlap
 from ..params import SceneParams
 from ..dem.protocols import LoadingProtocol
 from ..dem.scene import State
-from ..mechanics.pebble import count_network
+from ..mechanics.pebble import PebbleTracker, count_network
 from ..mechanics.stability import compliance
 from ..mechanics.stiffness import NoContactsError, Stiffness, assemble, assemble_coo, dof_map, hyperstaticity
 
@@ -198,12 +198,15 @@ def uses_solvers(state: State, lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS) -> 
 
 def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_start: float,
                 spectrum: bool = False, lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS, comm=None,
-                before_solves=None) -> Probe:
+                before_solves=None, pebbles: PebbleTracker | None = None) -> Probe:
     """Measure ``state`` (see the module docstring); never modifies it.
     ``comm``: the communicator of the PETSc path's matrices and solves
     (None: this process alone); every rank of it calls with the same state.
     ``before_solves``, if given, is called just before the first collective
-    call (the ranks agree there that none failed in the local work before)."""
+    call (the ranks agree there that none failed in the local work before).
+    ``pebbles``: the tracker that counts the mechanisms of the probes of one
+    packing, each from the last (the count is that of a fresh game; None:
+    a fresh game, which near failure at large N costs more than the spectrum)."""
     from ..spectrum import NULL_RTOL
     t = float(state.time - t_start)
     pr = Probe(time=t, step=int(state.step), ekin=state.kinetic_energy())
@@ -282,7 +285,7 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
         c = modes.counts
         pr.null_total, pr.null_nontrivial = int(c["total"]), int(c["nontrivial"])
         pr.null_loops = int(c["rotational"])
-        pr.pebble_dof = int(count_network(net, dofs).dof)
+        pr.pebble_dof = int((pebbles.count(net, dofs) if pebbles is not None else count_network(net, dofs)).dof)
         pr.friction_null_modes = pr.null_total - pr.pebble_dof
         pr.nontrivial_full = dofs.expand(modes.nontrivial)
         pr.vth_full = dofs.expand(np.asarray(vth, dtype=float))

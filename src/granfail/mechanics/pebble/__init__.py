@@ -5,7 +5,7 @@ across status changes; on plain arrays (of the rest of granfail it uses only
 from .common import WALL_AXIS, PebbleCount, bars_from_status
 from .game import PebbleGame, count_mechanisms
 from .hypergraph import HypergraphPebbleGame
-from .network import count_network, network_arrays
+from .network import PebbleTracker, count_network, network_arrays
 
 __all__ = ["WALL_AXIS", "HypergraphPebbleGame", "PebbleCount", "PebbleGame", "bars_from_status", "count_mechanisms",
-           "network_arrays", "count_network"]
+           "network_arrays", "count_network", "PebbleTracker"]

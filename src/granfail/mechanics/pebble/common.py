@@ -8,6 +8,7 @@ import numpy as np
 
 #: axis of the normal of each wall (LEFT, RIGHT, BOTTOM, TOP): x, x, y, y
 WALL_AXIS = (0, 0, 1, 1)
+_N_WALLS = len(WALL_AXIS)
 
 _OPEN, _STICKING, _SLIDING_POS, _SLIDING_NEG, _FRICTIONLESS = 0, 1, 2, 3, 4
 _L = 3              # rigid motions of the plane: the l of the (k, l) count

@@ -92,45 +92,54 @@ class PebbleGame:
     """
 
     def __init__(self, n_grains: int, pairs, bars, wall_grain=(), wall_id=(), wall_bars=None,
-                 n_walls: int = 4, order=None):
+                 n_walls: int = 4, order=None, ranks=None):
         self.n = int(n_grains)
         self.n_walls = int(n_walls)
-        self.pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
-        m = self.pairs.shape[0]
+        pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+        m = pairs.shape[0]
         self.m = m
         bars = np.asarray(bars, np.int64).reshape(-1) if m else np.zeros(0, np.int64)
         if bars.shape[0] != m:
             raise ValueError(f"{m} contacts but {bars.shape[0]} bar counts")
-        if m and (self.pairs.min() < 0 or self.pairs.max() >= self.n):
+        if m and (pairs.min() < 0 or pairs.max() >= self.n):
             raise ValueError("a contact names a grain outside 0..n_grains-1")
-        if m and np.any(self.pairs[:, 0] == self.pairs[:, 1]):
+        if m and np.any(pairs[:, 0] == pairs[:, 1]):
             raise ValueError("a contact joins a grain to itself")
         if np.any((bars < 0) | (bars > 2)):
             raise ValueError("bars per contact must be 0, 1 or 2")
-        self.wall_grain = np.asarray(wall_grain, np.int64).reshape(-1)
-        self.wall_id = np.asarray(wall_id, np.int64).reshape(-1)
-        mw = self.wall_grain.shape[0]
+        wall_grain = np.asarray(wall_grain, np.int64).reshape(-1)
+        wall_id = np.asarray(wall_id, np.int64).reshape(-1)
+        mw = wall_grain.shape[0]
         self.mw = mw
-        if self.wall_id.shape[0] != mw:
+        if wall_id.shape[0] != mw:
             raise ValueError("wall_grain and wall_id differ in length")
-        if mw and (self.wall_id.min() < 0 or self.wall_id.max() >= self.n_walls):
+        if mw and (wall_id.min() < 0 or wall_id.max() >= self.n_walls):
             raise ValueError(f"wall ids must be in 0..{self.n_walls - 1}")
-        if mw and (self.wall_grain.min() < 0 or self.wall_grain.max() >= self.n):
+        if mw and (wall_grain.min() < 0 or wall_grain.max() >= self.n):
             raise ValueError("a wall contact names a grain outside 0..n_grains-1")
         wbars = np.ones(mw, np.int64) if wall_bars is None else np.asarray(wall_bars, np.int64).reshape(-1)
         if wbars.shape[0] != mw or np.any((wbars < 0) | (wbars > 1)):
             raise ValueError("wall_bars must be 0 or 1 per wall contact")
-        key = np.arange(m, dtype=float) if order is None else np.asarray(order, float).reshape(-1)
-        if key.shape[0] != m:
-            raise ValueError("order needs one key per contact")
-        # rank of each contact in the processing order (ties by index): a strict total order
-        self._rank_l = np.empty(m, np.int64)
-        self._rank_l[np.lexsort((np.arange(m), key))] = np.arange(m)
-        self._rank_l = self._rank_l.tolist()
-        self._pi = self.pairs[:, 0].tolist()
-        self._pj = self.pairs[:, 1].tolist()
-        self._wg = self.wall_grain.tolist()
-        self._wid = self.wall_id.tolist()
+        if ranks is not None:
+            if order is not None:
+                raise ValueError("give order or ranks, not both")
+            rank = np.asarray(ranks, np.int64).reshape(-1)
+            if rank.shape[0] != m or np.unique(rank).shape[0] != m:
+                raise ValueError("ranks must be one distinct integer per contact")
+            self._rank_l = rank.tolist()
+        else:
+            key = np.arange(m, dtype=float) if order is None else np.asarray(order, float).reshape(-1)
+            if key.shape[0] != m:
+                raise ValueError("order needs one key per contact")
+            # rank of each contact in the processing order (ties by index): a strict total order
+            rank = np.empty(m, np.int64)
+            rank[np.lexsort((np.arange(m), key))] = np.arange(m)
+            self._rank_l = rank.tolist()
+        self._rank_set = set(self._rank_l)
+        self._pi = pairs[:, 0].tolist()
+        self._pj = pairs[:, 1].tolist()
+        self._wg = wall_grain.tolist()
+        self._wid = wall_id.tolist()
         self.bars = bars.tolist()
         self.wbars = wbars.tolist()
         # translational game: grains, walls, the extra wall vertex X
@@ -182,20 +191,50 @@ class PebbleGame:
         for c in sorted(self._walks, key=self._rank_l.__getitem__):
             self.game.add(self._eid_cycle(c), self._walks[c][0])
 
-    # -- ids in the translational game
+    # -- ids in the translational game: disjoint for any number of contacts, so that contacts can
+    # be added (a normal bar's id is a multiple of 3)
     def _eid_normal(self, c: int) -> int:
-        return c
+        return 3 * c
 
     def _eid_wall(self, b: int) -> int:
-        return self.m + b
+        return 3 * b + 1
 
     def _eid_cycle(self, g: int) -> int:
-        return self.m + self.mw + g
+        return 3 * g + 2
 
     def _wall_row(self, b: int) -> tuple:
         return (self._wg[b], self.n + self._wid[b], self._x)
 
     # -- changes
+    def add_contact(self, i: int, j: int, rank: int) -> int:
+        """A new, open grain contact between grains i and j, processed at ``rank`` (an integer
+        distinct from every other contact's rank, on the scale of the constructor's ``ranks``);
+        its index. Close it with :meth:`set_contact`."""
+        i, j, rank = int(i), int(j), int(rank)
+        if not (0 <= i < self.n and 0 <= j < self.n) or i == j:
+            raise ValueError(f"a contact needs two distinct grains of 0..{self.n - 1}, not ({i}, {j})")
+        if rank in self._rank_set:
+            raise ValueError(f"rank {rank} is another contact's")
+        self._rank_set.add(rank)
+        self._pi.append(i)
+        self._pj.append(j)
+        self._rank_l.append(rank)
+        self.bars.append(0)
+        self.m += 1
+        return self.m - 1
+
+    def add_wall_contact(self, grain: int, wall: int) -> int:
+        """A new, open contact of ``grain`` with ``wall``; its index. Close it with
+        :meth:`set_wall_contact`."""
+        grain, wall = int(grain), int(wall)
+        if not (0 <= grain < self.n and 0 <= wall < self.n_walls):
+            raise ValueError(f"no grain {grain} or wall {wall} in this game")
+        self._wg.append(grain)
+        self._wid.append(wall)
+        self.wbars.append(0)
+        self.mw += 1
+        return self.mw - 1
+
     def set_wall_contact(self, b: int, bars: int) -> None:
         """Open (0) or close (1) grain-wall contact ``b``."""
         bars = int(bars)
@@ -432,10 +471,13 @@ class PebbleGame:
         return tuple(sorted(support)), depths
 
     # -- results
-    def count(self) -> PebbleCount:
-        n, nw = self.n, self.n_walls
+    def count(self, idle_grains: int = 0, idle_walls: int = 0) -> PebbleCount:
+        """The count, leaving out ``idle_grains`` grains and ``idle_walls`` walls of the game
+        that have no contact with a bar (bodies of the game that the framework counted does not
+        have, such as rattlers: each would add its 3 or 1 degrees of freedom and nothing else)."""
+        n, nw = self.n - int(idle_grains), self.n_walls - int(idle_walls)
         rank_u = self.game.rank
-        free_spins = self._isolated
+        free_spins = self._isolated - int(idle_grains)
         gear = self._gear
         independent = rank_u + n - free_spins - gear
         rows = self._n_rows
@@ -473,8 +515,8 @@ class PebbleGame:
                 if v >= self.n:
                     continue
                 for f in self.game.incident[v]:
-                    if f < self.m and label[f] < 0 and self._pi[f] in members and self._pj[f] in members:
-                        label[f] = nxt
+                    if f % 3 == 0 and label[f // 3] < 0 and self._pi[f // 3] in members and self._pj[f // 3] in members:
+                        label[f // 3] = nxt
             nxt += 1
         return label
 
