@@ -363,6 +363,10 @@ TRIGGER_JSON_NOTES = {
     "group_probes": "probes solved together on a group of ranks (`--group-work solves`)",
     "group_ranks": "ranks of the group that shared out the probes",
     "helper_probes": "probes made whole by the group's other ranks (`--group-work probes`)",
+    "costs": "wall seconds per part of the analysis on the machine that ran it: `probe_structure`, "
+             "`probe_spectrum`, `probe_pinv`, `probe_measures`, `probe_pebble` (summed over the probes, "
+             "wherever they ran), `dynamics`, `approach`, and `replay_and_rest` (the rest of rank 0's wall "
+             "time; absent when other ranks made probes)",
     "onset": "the onset search (fields below)",
     "fits": "`total_fit` and `best_fit`: each the fields of the growth fit below, or `{error}`",
     "later_search": "what the search of the later changes probed (fields below)",

@@ -85,6 +85,12 @@ def test_report_keys_are_finite(failed_run):
     with open(os.path.join(out, TRIGGER_NAME)) as fh:
         full = json.load(fh)  # strict JSON: NaN written as null
     assert full["status"] == "ok" and len(full["fine"]["t"]) == len(full["fine"]["ekin"]) > 100
+    # the cost split: every part measured, none negative, together the analysis's wall time
+    costs = full["costs"]
+    for part in ("probe_structure", "probe_spectrum", "probe_measures", "probe_pebble", "dynamics", "approach",
+                 "replay_and_rest"):
+        assert costs.get(part, -1) >= 0, (part, costs)
+    assert math.isclose(sum(costs.values()), s["trigger_analysis_time"], rel_tol=1e-9, abs_tol=1e-9)
 
 
 def test_budget_closes(failed_run):

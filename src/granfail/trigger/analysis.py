@@ -98,16 +98,32 @@ class _Analysis:
         self.t_start = rf.t_start
         self.dt = self.params.time_step
         self.pebbles = PebbleTracker()  # the probes made here; a ProbeGroup counts with its own
+        self.costs: dict[str, float] = {}  # wall seconds per part of the work (TriggerReport.costs)
 
     def probe(self, state, spectrum=False) -> Probe:
         if self.interrupt is not None and self.interrupt():
             raise TriggerInterrupted(f"trigger analysis interrupted after {self.probes_made} probe(s)")
         self.probes_made += 1
         if self.group is not None:
-            return self.group.probe(state, self.params, self.proto, self.t_start, spectrum=spectrum,
-                                    lapack_max_dofs=self.o.lapack_max_dofs)
-        return probe_state(state, self.params, self.proto, self.t_start, spectrum=spectrum,
-                           lapack_max_dofs=self.o.lapack_max_dofs, comm=self.comm, pebbles=self.pebbles)
+            pr = self.group.probe(state, self.params, self.proto, self.t_start, spectrum=spectrum,
+                                  lapack_max_dofs=self.o.lapack_max_dofs)
+        else:
+            pr = probe_state(state, self.params, self.proto, self.t_start, spectrum=spectrum,
+                             lapack_max_dofs=self.o.lapack_max_dofs, comm=self.comm, pebbles=self.pebbles)
+        return self.count_cost(pr)
+
+    def count_cost(self, pr: Probe) -> Probe:
+        for part, sec in pr.cost.items():
+            self.costs[f"probe_{part}"] = self.costs.get(f"probe_{part}", 0.0) + sec
+        return pr
+
+    def timed(self, part: str, fn):
+        """fn(), its wall seconds added to ``costs[part]``."""
+        t0 = _time.perf_counter()
+        try:
+            return fn()
+        finally:
+            self.costs[part] = self.costs.get(part, 0.0) + _time.perf_counter() - t0
 
     def probe_many(self, states: list, spectrum=False) -> list:
         """The probes of independent states (one ``spectrum`` flag, or one per
@@ -123,8 +139,9 @@ class _Analysis:
         if self.interrupt is not None and self.interrupt():
             raise TriggerInterrupted(f"trigger analysis interrupted after {self.probes_made} probe(s)")
         self.probes_made += len(states)
-        return self.group.probe_many(states, self.params, self.proto, self.t_start, spectrum=flags,
-                                     lapack_max_dofs=self.o.lapack_max_dofs)
+        return [self.count_cost(pr) for pr in self.group.probe_many(states, self.params, self.proto, self.t_start,
+                                                                     spectrum=flags,
+                                                                     lapack_max_dofs=self.o.lapack_max_dofs)]
 
     def change(self, ev, k) -> StatusChange:
         return StatusChange(i=int(ev.i[k]), j=int(ev.j[k]), old=STATUS_NAMES[int(ev.old[k])],
@@ -256,8 +273,10 @@ class _Analysis:
         rep.circuits_initial = network_circuits(net0, rattlers=find_rattlers(net0.n, net0.i, net0.j,
                                                                              net0.wall_grain))
         if o.approach_points:
-            rep.approach = approach_series(rf, self.params, self.proto, tt, o.approach_points, self.progress)
+            rep.approach = self.timed("approach", lambda: approach_series(rf, self.params, self.proto, tt,
+                                                                          o.approach_points, self.progress))
         rep.replay_steps = rp.steps_advanced
+        rep.costs = self.costs
         return rep
 
     def dynamics(self, rep: TriggerReport, before_state, after_state, following) -> DynamicEvidence | None:
@@ -267,8 +286,8 @@ class _Analysis:
         if not self.o.dynamics:
             return None
         self.progress("growing modes of the frozen-status dynamics")
-        rep.dynamics_before = dynamic_probe(before_state, self.params, self.t_start)
-        d = rep.dynamics_after = dynamic_probe(after_state, self.params, self.t_start)
+        rep.dynamics_before = self.timed("dynamics", lambda: dynamic_probe(before_state, self.params, self.t_start))
+        d = rep.dynamics_after = self.timed("dynamics", lambda: dynamic_probe(after_state, self.params, self.t_start))
         return DynamicEvidence(d, [mode_overlap(d.divergent_full, d.dof_index, s) for s in following],
                                [mode_overlap(d.flutter_full, d.dof_index, s) for s in following])
 
@@ -426,4 +445,8 @@ def _analyse(path, options, handle, progress, interrupt=None) -> TriggerReport:
         rep.group_probes, rep.helper_probes = group.shared - shared, group.handed_out - handed
     elif comm is not None:
         rep.solver_ranks = mpi_comm(comm).Get_size()
+    if not (rep.group_probes or rep.helper_probes):
+        # the rest of rank 0's wall time: the replay, onset, classification, circuits (with probes
+        # made elsewhere the parts add up to more than this rank's wall time, and there is no rest)
+        rep.costs["replay_and_rest"] = rep.wall_time - sum(rep.costs.values())
     return rep

@@ -36,6 +36,7 @@ grains); the equation itself neglects damping, as the paper does.
 from __future__ import annotations
 
 import math
+import time as _time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -108,6 +109,10 @@ class Probe:
     nontrivial_full: np.ndarray | None = field(default=None, repr=False)
     vth_full: np.ndarray | None = field(default=None, repr=False)  # v_th (Eq. 19), full layout, with the spectrum
     dof_index: np.ndarray | None = field(default=None, repr=False)
+    # wall seconds of this probe's parts: "structure" (network, DOF map, hyperstaticity, velocities),
+    # "spectrum" (assembly and the SVD or null spaces; with LAPACK also v_th), "pinv" (v_th),
+    # "measures" (Eqs. 19-28), "pebble" (the mechanism count)
+    cost: dict = field(default_factory=dict, repr=False)
 
     @property
     def eq28(self) -> float:
@@ -209,6 +214,7 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
     a fresh game, which near failure at large N costs more than the spectrum)."""
     from ..spectrum import NULL_RTOL
     t = float(state.time - t_start)
+    clock = _time.perf_counter()
     pr = Probe(time=t, step=int(state.step), ekin=state.kinetic_energy())
     net = contact_network(state)
     dofs = dof_map(net)
@@ -236,10 +242,12 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
     pr.imbalance, mass = _force_imbalance(state, dofs)
     pr.ekin_dofs = 0.5 * float(np.sum(mass * v * v))
     pr.load = float(v @ load_rate_vector(dofs, load_rate_at(params, protocol, t)))
+    clock = _lap(pr, "structure", clock)
     if dense:
         k, kg = assemble_coo(net, law, dofs)
         stf = Stiffness(k=None, k_geo=None, dofs=dofs, k_csr=k, k_geo_csr=kg)
         res, modes, vth = _dense_spectrum(k, net, dofs, NULL_RTOL, fdot)
+        clock = _lap(pr, "spectrum", clock)
     else:
         if before_solves is not None:
             before_solves()
@@ -262,7 +270,9 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
                 ns = null_spaces(stf.k, comm=comm, options_prefix="granfail_trigger_svd_")
                 Z, Y = ns.right, ns.left
                 smallest = float(ns.norms.min()) if ns.dim else math.nan
+            clock = _lap(pr, "spectrum", clock)
             vth = pinv_velocities(stf, fdot, null_vectors=Z, left_null_vectors=Y, comm=comm).v
+            clock = _lap(pr, "pinv", clock)
         finally:
             stf.destroy()
     m = stability_measures(stf, state, eps, v_th=vth, nontrivial=None)
@@ -281,6 +291,7 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
     if dense:
         smallest = res.values[0] if res.values.size else math.nan
     pr.sigma_min = float(smallest)
+    clock = _lap(pr, "measures", clock)
     if spectrum:
         c = modes.counts
         pr.null_total, pr.null_nontrivial = int(c["total"]), int(c["nontrivial"])
@@ -290,7 +301,15 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
         pr.nontrivial_full = dofs.expand(modes.nontrivial)
         pr.vth_full = dofs.expand(np.asarray(vth, dtype=float))
         pr.dof_index = dofs.full_index.copy()
+        _lap(pr, "pebble", clock)
     return pr
+
+
+def _lap(pr: Probe, part: str, since: float) -> float:
+    """Add the wall seconds since ``since`` to ``pr.cost[part]``; the time now."""
+    now = _time.perf_counter()
+    pr.cost[part] = pr.cost.get(part, 0.0) + now - since
+    return now
 
 
 def overlap_with(reference: Probe, state: State) -> float:

@@ -90,6 +90,9 @@ class TriggerReport:
     group_probes: int = 0   # probes solved together on a group of several ranks (group work "solves")
     group_ranks: int = 1    # ranks of the group that shared out the probes
     helper_probes: int = 0  # probes made whole by the group's other ranks (group work "probes")
+    # wall seconds per part of the analysis: probe_structure / _spectrum / _pinv / _measures / _pebble
+    # (summed over the probes, wherever they ran), dynamics, approach, replay_and_rest (rank 0's rest)
+    costs: dict = field(default_factory=dict)
     state_before: object = field(default=None, repr=False)   # States for figures (not in to_dict)
     state_during: object = field(default=None, repr=False)
 
@@ -171,7 +174,7 @@ class TriggerReport:
         d = {"status": self.status, **self.summary(), "t_failure": self.t_failure,
              "max_overlap": self.max_overlap, "replay_steps": self.replay_steps,
              "solver_ranks": self.solver_ranks, "group_probes": self.group_probes,
-             "group_ranks": self.group_ranks, "helper_probes": self.helper_probes,
+             "group_ranks": self.group_ranks, "helper_probes": self.helper_probes, "costs": dict(self.costs),
              "onset": {} if self.onset is None else {k: v for k, v in self.onset.to_dict().items()
                                                      if k != "criterion"},
              "fits": self.fits.to_dict(), "later_search": asdict(self.later_search),
