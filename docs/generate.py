@@ -935,13 +935,20 @@ def block_harness_table(arg: str) -> str:
     with open(os.path.join(ROOT, arg)) as fh:
         d = json.load(fh)
     rows = []
+    split = all("schedule_ratio" in r["median"] for r in d["results"])
     for r in d["results"]:
         m = r["median"]
         pairs = ", ".join(f"{x['ratio']:.2f}" for x in r["rounds"])
-        rows.append((str(r["n"]), r["seeds"], f"{m['mpirun_2']:.1f}", f"{m['independent_pair']:.1f}",
-                     f"{m['ratio']:.3f} ({pairs})",
-                     f"<= {r['target_ratio']}: " + ("met" if m["ratio"] <= r["target_ratio"] else "not met")))
-    return table(["N", "seeds", "mpirun -n 2 (s)", "independent pair (s)", "ratio: median (pairs)", "target"], rows)
+        row = (str(r["n"]), r["seeds"], f"{m['mpirun_2']:.1f}", f"{m['independent_pair']:.1f}",
+               f"{m['ratio']:.3f} ({pairs})",
+               f"<= {r['target_ratio']}: " + ("met" if m["ratio"] <= r["target_ratio"] else "not met"))
+        if split:
+            row += (f"{m['schedule_ratio']:.3f}", f"{m['outside_mpirun_2']:.1f} / {m['outside_independent_pair']:.1f}")
+        rows.append(row)
+    head = ["N", "seeds", "mpirun -n 2 (s)", "independent pair (s)", "ratio: median (pairs)", "target"]
+    if split:
+        head += ["busiest rank's seeds: ratio", "outside the seeds (s): mpirun / pair"]
+    return table(head, rows)
 
 
 BLOCKS = {

@@ -401,6 +401,10 @@ def test_probe_counts_the_null_modes_beyond_the_pebble_game(failed_run):
     assert checked >= 10, checked
     plain = probe_state(states[0], params, proto, t0, spectrum=False)
     assert plain.pebble_dof is None and plain.friction_null_modes is None
+    # a probe with the spectrum that asks for no mechanism count: the null modes, no pebble game
+    bare = probe_state(states[-1], params, proto, t0, spectrum=True, mechanisms=False)
+    assert bare.null_total is not None and bare.pebble_dof is None and bare.friction_null_modes is None
+    assert "pebble" not in bare.cost and bare.cost["spectrum"] >= 0
 
 
 def test_a_probe_of_the_motion_alone_solves_for_the_null_spaces_only(failed_run, monkeypatch):

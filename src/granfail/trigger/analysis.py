@@ -100,16 +100,17 @@ class _Analysis:
         self.pebbles = PebbleTracker()  # the probes made here; a ProbeGroup counts with its own
         self.costs: dict[str, float] = {}  # wall seconds per part of the work (TriggerReport.costs)
 
-    def probe(self, state, spectrum=False) -> Probe:
+    def probe(self, state, spectrum=False, mechanisms=True) -> Probe:
         if self.interrupt is not None and self.interrupt():
             raise TriggerInterrupted(f"trigger analysis interrupted after {self.probes_made} probe(s)")
         self.probes_made += 1
         if self.group is not None:
             pr = self.group.probe(state, self.params, self.proto, self.t_start, spectrum=spectrum,
-                                  lapack_max_dofs=self.o.lapack_max_dofs)
+                                  lapack_max_dofs=self.o.lapack_max_dofs, mechanisms=mechanisms)
         else:
             pr = probe_state(state, self.params, self.proto, self.t_start, spectrum=spectrum,
-                             lapack_max_dofs=self.o.lapack_max_dofs, comm=self.comm, pebbles=self.pebbles)
+                             lapack_max_dofs=self.o.lapack_max_dofs, comm=self.comm, pebbles=self.pebbles,
+                             mechanisms=mechanisms)
         return self.count_cost(pr)
 
     def count_cost(self, pr: Probe) -> Probe:
@@ -365,7 +366,9 @@ class _Analysis:
                                late_rate=_log_rate(self.t, self.e, float(te[k]), t_failure))
 
         def probe_after(k):
-            return self.probe(self.replay.state_at(int(ev.step[k])), spectrum=True)
+            # the scan asks for the null modes and the stability only: no mechanism count (states
+            # far apart, each a fresh pebble game, 50 s near failure at N = 16384)
+            return self.probe(self.replay.state_at(int(ev.step[k])), spectrum=True, mechanisms=False)
 
         return later_changes(sorted(idx, key=lambda k: (int(ev.step[k]), k)), examine, probe_after, reference,
                              o.rules.max_later_changes, o.rules.later_scan, search)

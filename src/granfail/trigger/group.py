@@ -162,9 +162,10 @@ class ProbeGroup:
         self.pebbles = PebbleTracker()  # this rank's mechanism counts, each from the last
 
     def probe(self, state, params, protocol, t_start: float, spectrum: bool = False,
-              lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS) -> Probe:
+              lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS, mechanisms: bool = True) -> Probe:
         """One probe: with ``"solves"`` on the whole group (when it has solves), else on rank 0 alone."""
-        kw = dict(params=params, protocol=protocol, t_start=t_start, spectrum=spectrum, lapack_max_dofs=lapack_max_dofs)
+        kw = dict(params=params, protocol=protocol, t_start=t_start, spectrum=spectrum, lapack_max_dofs=lapack_max_dofs,
+                  mechanisms=mechanisms)
         if self.work == "probes" or self.comm.Get_size() == 1 or not uses_solvers(state, lapack_max_dofs):
             return probe_state(state, pebbles=self.pebbles, **kw)
         send_to_helpers(self.comm, ("probe", state, kw), TAG)

@@ -203,7 +203,7 @@ def uses_solvers(state: State, lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS) -> 
 
 def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_start: float,
                 spectrum: bool = False, lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS, comm=None,
-                before_solves=None, pebbles: PebbleTracker | None = None) -> Probe:
+                before_solves=None, pebbles: PebbleTracker | None = None, mechanisms: bool = True) -> Probe:
     """Measure ``state`` (see the module docstring); never modifies it.
     ``comm``: the communicator of the PETSc path's matrices and solves
     (None: this process alone); every rank of it calls with the same state.
@@ -211,7 +211,10 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
     call (the ranks agree there that none failed in the local work before).
     ``pebbles``: the tracker that counts the mechanisms of the probes of one
     packing, each from the last (the count is that of a fresh game; None:
-    a fresh game, which near failure at large N costs more than the spectrum)."""
+    a fresh game, which near failure at large N costs more than the spectrum).
+    ``mechanisms`` False leaves out that count (``pebble_dof`` and
+    ``friction_null_modes`` stay None) from a probe with the spectrum whose
+    question is the null modes or the stability alone."""
     from ..spectrum import NULL_RTOL
     t = float(state.time - t_start)
     clock = _time.perf_counter()
@@ -296,12 +299,14 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
         c = modes.counts
         pr.null_total, pr.null_nontrivial = int(c["total"]), int(c["nontrivial"])
         pr.null_loops = int(c["rotational"])
-        pr.pebble_dof = int((pebbles.count(net, dofs) if pebbles is not None else count_network(net, dofs)).dof)
-        pr.friction_null_modes = pr.null_total - pr.pebble_dof
         pr.nontrivial_full = dofs.expand(modes.nontrivial)
         pr.vth_full = dofs.expand(np.asarray(vth, dtype=float))
         pr.dof_index = dofs.full_index.copy()
-        _lap(pr, "pebble", clock)
+        if mechanisms:
+            clock = _lap(pr, "measures", clock)
+            pr.pebble_dof = int((pebbles.count(net, dofs) if pebbles is not None else count_network(net, dofs)).dof)
+            pr.friction_null_modes = pr.null_total - pr.pebble_dof
+            _lap(pr, "pebble", clock)
     return pr
 
 
