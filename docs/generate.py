@@ -256,7 +256,7 @@ SUMMARY_NOTES = {
     "steps": "time steps, preparation plus loading",
     "snapshots": "snapshots in the run file",
     "resumed": "how often the run was resumed",
-    "wall_time": "seconds of the last invocation (DEM only)",
+    "wall_time": "wall seconds of the preparation and the loading, over every session of a resumed run (each up to its last segment)",
     "run_file": "name of the run file",
     "t_trigger": "loading time of the trigger", "R_trigger": "R at the trigger",
     "trigger_mechanism": "`null_mode`, `instability`, `ambushed`, the large-packing classes `divergence` and "

@@ -109,6 +109,24 @@ def test_interrupted_in_the_tail_and_resumed_gives_the_same_run(tmp_path, refere
     assert json.loads((tmp_path / "summary.json").read_text()) == o.summary
 
 
+def test_a_resumed_run_counts_the_wall_time_of_every_session(tmp_path, reference):
+    """The summary's wall_time of a resumed run is its sessions' together: every segment records the
+    time so far in meta.json, and the resumed session adds its own to that (not only its own)."""
+    from granfail.io.checksums import read_meta
+    seen = {}
+    t0 = time.perf_counter()
+    with pytest.raises(LoadInterrupted):
+        gf.run_to_folder(PARAMS, PREP, LOAD, str(tmp_path), progress=lambda p: seen.update(t=p.time),
+                         interrupt=lambda: seen.get("t", 0.0) > 20.0)
+    first = time.perf_counter() - t0
+    before = read_meta(str(tmp_path / "run.h5.segments" / "meta.json"))["wall_seconds"]
+    assert 0 < before <= first
+    t1 = time.perf_counter()
+    o = gf.resume_run(str(tmp_path))
+    second = time.perf_counter() - t1
+    assert before < o.summary["wall_time"] <= before + second
+
+
 def test_interrupted_just_before_failure_keeps_the_pre_failure_snapshots(tmp_path, reference):
     ref_dir, ref = reference
     tf = ref["failure_time"]

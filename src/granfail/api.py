@@ -60,10 +60,10 @@ class RunOutcome:
     trigger: TriggerReport | None = field(default=None, repr=False)  # None: not analysed
 
 
-def _finish(writer: RunWriter, run_path: str, t_wall: float) -> dict:
+def _finish(writer: RunWriter, run_path: str) -> dict:
     writer.close(complete=True)
     with RunFile(run_path) as rf:
-        summary = run_summary(rf, time.perf_counter() - t_wall)
+        summary = run_summary(rf, writer.wall_seconds())
     write_json_atomic(os.path.join(os.path.dirname(os.path.abspath(run_path)), SUMMARY_NAME), summary)
     return summary
 
@@ -184,7 +184,7 @@ def run_to_folder(params: SceneParams, preparation: PreparationProtocol, loading
     os.makedirs(out, exist_ok=True)
     run_path = os.path.join(out, "run.h5")
     summary_path = os.path.join(out, SUMMARY_NAME)
-    writer = RunWriter(run_path, params, overwrite=overwrite)
+    writer = RunWriter(run_path, params, overwrite=overwrite, wall_start=t_wall)
     complete = False
     try:
         if os.path.exists(summary_path):
@@ -197,7 +197,7 @@ def run_to_folder(params: SceneParams, preparation: PreparationProtocol, loading
     finally:
         if not complete:
             writer.close(complete=False)
-    summary = _finish(writer, run_path, t_wall)
+    summary = _finish(writer, run_path)
     return _with_trigger(RunOutcome(run_path=run_path, summary=summary, result=result, preparation=report),
                          trigger, trigger_progress, interrupt)
 
@@ -237,7 +237,7 @@ def resume_run(path: str, progress=None, interrupt=None, trigger: TriggerOptions
         with RunLock(run_path):
             assemble_run(run_path)
         with RunFile(run_path) as rf:
-            summary = run_summary(rf, time.perf_counter() - t_wall)
+            summary = run_summary(rf, float(rf.meta.get("wall_seconds", 0.0)) + time.perf_counter() - t_wall)
         write_json_atomic(os.path.join(os.path.dirname(os.path.abspath(run_path)), SUMMARY_NAME), summary)
         return _with_trigger(RunOutcome(run_path=run_path, summary=summary), trigger, trigger_progress, interrupt)
     if not started:
@@ -246,7 +246,7 @@ def resume_run(path: str, progress=None, interrupt=None, trigger: TriggerOptions
     with RunFile(run_path, prefer_segments=True) as rf0:
         params = rf0.params
         rf0.latest_checkpoint()  # a damaged checkpoint is refused before anything is written
-    writer = RunWriter(run_path, params, resume=True)
+    writer = RunWriter(run_path, params, resume=True, wall_start=t_wall)
     complete = False
     try:
         with RunFile(run_path, prefer_segments=True) as rf:
@@ -258,7 +258,7 @@ def resume_run(path: str, progress=None, interrupt=None, trigger: TriggerOptions
     finally:
         if not complete:
             writer.close(complete=False)
-    summary = _finish(writer, run_path, t_wall)
+    summary = _finish(writer, run_path)
     return _with_trigger(RunOutcome(run_path=run_path, summary=summary, result=result), trigger, trigger_progress,
                          interrupt)
 

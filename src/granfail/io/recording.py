@@ -55,6 +55,7 @@ import os
 import shutil
 import socket
 import sys
+import time
 
 import numpy as np
 
@@ -174,12 +175,19 @@ class RunWriter:
     (``complete=True`` assembles the run file). ``overwrite`` removes an
     earlier run at ``path``; without it an existing run (finished or not) is
     refused. ``resume`` continues a run whose segments are on disk: new
-    segments are appended after the last complete one.
+    segments are appended after the last complete one. ``wall_start``: the
+    ``time.perf_counter()`` at which this session's work began (default:
+    now); :meth:`wall_seconds` adds it to the earlier sessions' time, which
+    every segment records in meta.json (``wall_seconds``), so that a resumed
+    run's wall time is that of all its sessions up to their last segments.
     """
 
-    def __init__(self, path: str, params: SceneParams, overwrite: bool = False, resume: bool = False):
+    def __init__(self, path: str, params: SceneParams, overwrite: bool = False, resume: bool = False,
+                 wall_start: float | None = None):
         self.path = os.fspath(path)
         self.params = params
+        self._wall_start = time.perf_counter() if wall_start is None else float(wall_start)
+        self._wall_before = 0.0
         self.seg_dir = segments_dir(self.path)
         folder = os.path.dirname(os.path.abspath(self.path))
         if not os.path.isdir(folder):
@@ -201,6 +209,7 @@ class RunWriter:
             self._next = len(segment_files(self.seg_dir))
             self.reference_box = tuple(self.meta["reference_box"])
             self.meta["resumed"] = int(self.meta.get("resumed", 0)) + 1
+            self._wall_before = float(self.meta.get("wall_seconds", 0.0))
         else:
             if (exists or partial) and not overwrite:
                 what = "a finished run" if exists else "an unfinished run (granfail resume continues it)"
@@ -222,6 +231,10 @@ class RunWriter:
         self._rows, self._events, self._snaps = [], [], []
         self._failure = None
         self._closed = False
+
+    def wall_seconds(self) -> float:
+        """Wall seconds of this run's work: the earlier sessions' (to their last segment) and this one's."""
+        return self._wall_before + time.perf_counter() - self._wall_start
 
     def _write_meta(self) -> None:
         write_json_atomic(os.path.join(self.seg_dir, "meta.json"), seal_meta(self.meta))
@@ -298,6 +311,8 @@ class RunWriter:
                 write_attrs(f.create_group("failure"), self._failure)
 
         write_h5_atomic(os.path.join(self.seg_dir, f"seg-{k:06d}.h5"), fill, nbytes, f"segment {k}")
+        self.meta["wall_seconds"] = self.wall_seconds()
+        self._write_meta()
         self._next += 1
         self._rows, self._events, self._snaps = [], [], []
 
