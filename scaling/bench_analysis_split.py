@@ -10,7 +10,10 @@ probes' structure, spectra, pseudoinverse, measures and mechanism counts, the fr
 dynamics, the measures along the loading); each is the median over the repeats, and so is the
 whole. Beside it stands the DEM's wall time of the run as its summary.json recorded it (the
 preparation and the loading, on the machine and under the load of that run: the provenance of
-this file says nothing about it), and the ratio of the two (target: at most 0.3).
+this file says nothing about it), and the ratio of the two (target: at most 0.3). With ``--dem``
+the DEM is run again here (the default preparation and the run's loading protocol, into a
+temporary folder, once) and the ratio is taken to that time; a DEM that does not reproduce the
+run's failure time is refused (the run was made with another preparation).
 
 Writes scaling/results/analysis_split.json (or ``--json``) with the command, commit, host, BLAS
 and date, and the chart scaling/results/analysis_split.png (or ``--chart``).
@@ -36,10 +39,30 @@ PARTS = ("replay_and_rest", "probe_structure", "probe_spectrum", "probe_pinv", "
 TARGET = 0.3
 
 
-def measure(run: str, repeat: int) -> dict:
+def dem_again(run: str, summary: dict) -> float:
+    """Wall seconds of the run's DEM made again (the default preparation, the run's loading)."""
+    from granfail import PreparationProtocol, run_to_folder
+    from granfail.io.config import loading_protocol_from_dict
+    from granfail.io.runfile import RunFile
+    with RunFile(os.path.join(run, "run.h5")) as rf:
+        params, loading = rf.params, loading_protocol_from_dict(rf.meta.get("loading"))
+    with tempfile.TemporaryDirectory(prefix="bench_split_dem-") as d:
+        t0 = time.perf_counter()
+        o = run_to_folder(params, PreparationProtocol(), loading, d, trigger=None)
+        wall = time.perf_counter() - t0
+    if o.summary.get("failure_time") != summary.get("failure_time"):
+        raise SystemExit(f"{run}: the DEM made again fails at {o.summary.get('failure_time')}, the run at "
+                         f"{summary.get('failure_time')}: it was not made with the default preparation")
+    print(f"bench_analysis_split: N = {summary['n']} seed {summary['seed']}: DEM again {wall:.1f} s", file=sys.stderr,
+          flush=True)
+    return wall
+
+
+def measure(run: str, repeat: int, dem: bool = False) -> dict:
     from granfail import analyse_trigger
     with open(os.path.join(run, "summary.json")) as fh:
         summary = json.load(fh)
+    dem_here = dem_again(run, summary) if dem else None
     rounds = []
     with tempfile.TemporaryDirectory(prefix="bench_split-") as d:
         shutil.copy(os.path.join(run, "run.h5"), os.path.join(d, "run.h5"))
@@ -53,10 +76,12 @@ def measure(run: str, repeat: int) -> dict:
             print(f"bench_analysis_split: N = {summary['n']} seed {summary['seed']} round {r + 1}: {wall:.1f} s ("
                   + ", ".join(f"{p} {rep.costs.get(p, 0.0):.1f}" for p in PARTS) + ")", file=sys.stderr, flush=True)
     median = {k: statistics.median(x[k] for x in rounds) for k in ("wall_s", *PARTS)}
-    dem = summary.get("wall_time") or None    # 0: the summary of a re-analysis without the run's DEM time
+    recorded = summary.get("wall_time") or None    # 0: the summary of a re-analysis without the run's DEM time
+    dem = dem_here or recorded
     return {"n": summary["n"], "seed": summary["seed"], "run": os.path.abspath(run), "rounds": rounds,
-            "median": median, "mechanism": rounds[-1]["mechanism"], "dem_wall_s_as_recorded": dem,
-            "analysis_over_dem": median["wall_s"] / dem if dem else None, "target": TARGET}
+            "median": median, "mechanism": rounds[-1]["mechanism"], "dem_wall_s_as_recorded": recorded,
+            "dem_wall_s_here": dem_here, "analysis_over_dem": median["wall_s"] / dem if dem else None,
+            "target": TARGET}
 
 
 def chart(rows: list, path) -> None:
@@ -75,7 +100,8 @@ def chart(rows: list, path) -> None:
         left = [a + b for a, b in zip(left, w)]
     for k, r in enumerate(rows):
         ratio = r["analysis_over_dem"]
-        ax.text(1.01, k, f"{r['median']['wall_s']:.3g} s" + ("" if ratio is None else f", {ratio:.2f} x DEM"),
+        where = "" if r["dem_wall_s_here"] is not None else " as recorded"
+        ax.text(1.01, k, f"{r['median']['wall_s']:.3g} s" + ("" if ratio is None else f", {ratio:.2f} x DEM{where}"),
                 va="center", fontsize=8)
     ax.set_yticks(y, [f"N = {r['n']}, seed {r['seed']}" for r in rows], fontsize=8)
     ax.set_xlim(0, 1.25)
@@ -96,6 +122,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="analyses per run (medians are reported)")
     ap.add_argument("--json", metavar="PATH|-", default=str(RESULT))
     ap.add_argument("--chart", metavar="PATH", default=str(CHART))
+    ap.add_argument("--dem", action="store_true", help="run each DEM again here and take the ratio to that time")
     a = ap.parse_args(argv)
     if a.repeat < 1:
         ap.error(f"--repeat {a.repeat}: expected at least 1")
@@ -106,15 +133,16 @@ def main(argv=None) -> int:
     runtime.init()
     doc = {"benchmark": "analysis_split", **provenance("bench_analysis_split.py", sys.argv[1:] if argv is None else argv),
            "load_before": list(os.getloadavg()), "cpus": sorted(os.sched_getaffinity(0))}
-    doc["rows"] = [measure(r, a.repeat) for r in a.runs]
+    doc["rows"] = [measure(r, a.repeat, a.dem) for r in a.runs]
     doc["load_after"] = list(os.getloadavg())
     emit_json(a.json, doc)
     chart(doc["rows"], a.chart)
     for r in doc["rows"]:
         m = r["median"]
-        dem, ratio = r["dem_wall_s_as_recorded"], r["analysis_over_dem"]
+        here = r["dem_wall_s_here"] is not None
+        dem, ratio = r["dem_wall_s_here"] if here else r["dem_wall_s_as_recorded"], r["analysis_over_dem"]
         vs = "DEM time not recorded" if dem is None else \
-            f"DEM {dem:.1f} s as recorded, ratio {ratio:.3f} (target <= {TARGET})"
+            f"DEM {dem:.1f} s {'here' if here else 'as recorded'}, ratio {ratio:.3f} (target <= {TARGET})"
         print(f"N = {r['n']:>6} seed {r['seed']}: analysis {m['wall_s']:.1f} s, {vs}; "
               + ", ".join(f"{p} {m[p]:.1f}" for p in PARTS))
     return 0
