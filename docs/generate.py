@@ -951,6 +951,46 @@ def block_harness_table(arg: str) -> str:
     return table(head, rows)
 
 
+def block_probe_table(arg: str) -> str:
+    """One probe against its spectrum (scaling/bench_probe_cost.py's JSON)."""
+    with open(os.path.join(ROOT, arg)) as fh:
+        d = json.load(fh)
+    rows = []
+    for r in d["rows"]:
+        m, t = r.get("median"), r.get("targets", {})
+        if m is None:
+            continue
+        per = lambda key: ", ".join(f"{x[key]:.2f}" for x in r["rounds"])  # noqa: E731
+        rows.append((str(r["n"]), str(r["dofs"]), str(r["null_total"]), f"{m['svd_wall_s']:.3g}",
+                     f"{m['spectrum_wall_s']:.3g}", f"{m['spectrum_fresh_wall_s']:.3g}", f"{m['plain_wall_s']:.3g}",
+                     f"{m['spectrum_over_svd']:.2f} ({per('spectrum_over_svd')}) against {t['spectrum_over_svd']}",
+                     f"{m['plain_over_spectrum']:.2f} ({per('plain_over_spectrum')}) against "
+                     f"{t['plain_over_spectrum']}"))
+    return table(["N", "DOFs", "null modes", "spectrum alone (s)", "probe with it (s)", "the same, fresh pebble game (s)",
+                  "probe without it (s)", "probe / spectrum: median (rounds), target", "without / with: median (rounds), "
+                  "target"], rows)
+
+
+def block_split_table(arg: str) -> str:
+    """Where a trigger analysis spends its time (scaling/bench_analysis_split.py's JSON)."""
+    with open(os.path.join(ROOT, arg)) as fh:
+        d = json.load(fh)
+    parts = ("replay_and_rest", "probe_structure", "probe_spectrum", "probe_pinv", "probe_measures", "probe_pebble",
+             "dynamics", "approach")
+    rows = []
+    for r in sorted(d["rows"], key=lambda r: (r["n"], r["seed"])):
+        m = r["median"]
+        here = r.get("dem_wall_s_here")
+        dem = here if here is not None else r.get("dem_wall_s_as_recorded")
+        ratio = r.get("analysis_over_dem")
+        rows.append((str(r["n"]), str(r["seed"]), r["mechanism"], f"{m['wall_s']:.3g}",
+                     "-" if dem is None else f"{dem:.3g}" + ("" if here is not None else " (as recorded)"),
+                     "-" if ratio is None else f"{ratio:.2f}" + (" (met)" if ratio <= r["target"] else " (not met)"),
+                     *(f"{m[p]:.3g}" for p in parts)))
+    return table(["N", "seed", "mechanism", "analysis (s)", "DEM (s)", "analysis / DEM (target 0.3)",
+                  *(p.replace("probe_", "probes: ") for p in parts)], rows)
+
+
 BLOCKS = {
     "scaling-tables": lambda arg: block_scaling("scaling-tables", arg),
     "sizing": lambda arg: block_scaling("sizing", arg),
@@ -961,6 +1001,8 @@ BLOCKS = {
     "dem-table": block_dem_table,
     "threads-table": block_threads_table,
     "harness-table": block_harness_table,
+    "probe-table": block_probe_table,
+    "split-table": block_split_table,
     "packing-table": block_packing_table,
     "modules": block_modules,
 }

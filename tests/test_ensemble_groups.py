@@ -62,8 +62,8 @@ def _summary(out, seed, exact=False):
     return {k: v for k, v in s.items() if k not in VOLATILE}
 
 
-#: trigger.json keys that say how the analysis ran, not what it found
-HOW = VOLATILE | {"solver_ranks", "group_probes", "group_ranks", "helper_probes"}
+#: trigger.json keys that say how the analysis ran (and how long its parts took), not what it found
+HOW = VOLATILE | {"solver_ranks", "group_probes", "group_ranks", "helper_probes", "costs"}
 
 
 def _report(rep):

@@ -16,7 +16,8 @@ the gap to the first exact nonzero value.
 import numpy as np
 import pytest
 
-from granfail.spectrum import SpectrumError, dense_singular_triplets, null_spaces, smallest_singular_triplets
+from granfail.spectrum import (SpectrumError, dense_singular_triplets, dense_spectrum_and_pinv, null_spaces,
+                               smallest_singular_triplets)
 from granfail.spectrum.lu_pinv import LuPinv
 from test_spectrum import EPS, subspace_gap, to_mat
 from test_spectrum_methods import known_null_matrix
@@ -118,6 +119,44 @@ def test_a_near_failure_stiffness_whose_null_space_the_first_projection_lost():
     f = np.random.default_rng(5).standard_normal(k.shape[0])
     res = pinv_velocities(k, f, null_vectors=ns.right, left_null_vectors=ns.left, method="bordered")
     assert res.converged
+
+
+def test_the_pseudoinverse_from_the_null_spaces_factorisation(case):
+    # A^+ f = P_R G P_L f from the factorisation that found the null spaces (G a generalised
+    # inverse). Against LAPACK's pseudoinverse x_ref on the known-null matrix: both are accepted
+    # at residuals r and r_ref; x lies off the computed right null basis N, x_ref off the exact
+    # one, so |x - x_ref| <= (|r| + |r_ref|) / sigma_r + sin(N, Z) |x|, sigma_r the smallest
+    # nonzero singular value.
+    a, dense, Z, L, sv = case
+    f = np.random.default_rng(7).standard_normal(a.shape[0])
+    _, x_ref = dense_spectrum_and_pinv(dense, f, 5)
+    y = f - L @ (L.T @ f)
+    r_ref = np.linalg.norm(dense @ x_ref - y)
+    sigma_r = sv[-D - 1]
+    ns = null_spaces(to_mat(a), rhs=f)
+    res = smallest_singular_triplets(to_mat(a), nsv=5, rhs=f)
+    for x, N in ((ns.pinv, ns.right), (res.pinv, res.right[:, :res.null_dim])):
+        assert x is not None
+        r = np.linalg.norm(dense @ x - y)
+        assert r <= 1e-8 * np.linalg.norm(f)                       # the acceptance bound
+        assert np.linalg.norm(N.T @ x) <= 10 * EPS * D * np.linalg.norm(x)
+        assert np.linalg.norm(x - x_ref) <= (r + r_ref) / sigma_r + subspace_gap(N, Z) * np.linalg.norm(x)
+    with pytest.raises(ValueError, match="rhs has shape"):
+        null_spaces(to_mat(a), rhs=f[:-1])
+
+
+def test_the_pseudoinverse_of_a_near_failure_k_from_its_factorisation():
+    # on the near-failure N = 4096 k (11521 DOFs, 9 null values): the residual within the
+    # acceptance bound and the solution off the right null space, as the bordered solve's
+    import scipy.sparse as sp
+
+    k = sp.load_npz(__file__.rsplit("/", 1)[0] + "/data/k_near_failure_n4096.npz").tocsr()
+    f = np.random.default_rng(7).standard_normal(k.shape[0])
+    ns = null_spaces(to_mat(k), rhs=f)
+    assert ns.pinv is not None and ns.dim == 9
+    y = f - ns.left @ (ns.left.T @ f)
+    assert np.linalg.norm(k @ ns.pinv - y) <= 1e-8 * np.linalg.norm(f)
+    assert np.linalg.norm(ns.right.T @ ns.pinv) <= 10 * EPS * ns.dim * np.linalg.norm(ns.pinv)
 
 
 def test_an_extra_direction_on_one_side_beyond_the_pivots(case, monkeypatch):

@@ -6,7 +6,7 @@ cross-check) and the LAPACK reference :func:`dense_singular_triplets`.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
@@ -107,7 +107,7 @@ def smallest_singular_triplets(A, nsv: int = 10, comm=None, options_prefix: str 
                                method: str | None = None, want_left: bool = True,
                                parameters: Mapping[str, Any] | None = None,
                                null_rtol: float | None = None, mumps_check: bool | None = None,
-                               time_limit: float | None = None) -> SpectrumResult:
+                               time_limit: float | None = None, rhs=None) -> SpectrumResult:
     """The ``nsv`` smallest singular triplets of the square PETSc AIJ Mat ``A``.
 
     ``A`` may live on any communicator (``comm`` is only checked against it).
@@ -119,10 +119,13 @@ def smallest_singular_triplets(A, nsv: int = 10, comm=None, options_prefix: str 
     the prefix override both. Raises :class:`SpectrumError` when the solve
     does not converge or fails its residual checks (B1), and ``ValueError``
     for an unknown method or a bad argument. The result satisfies B1-B5 of
-    the :mod:`granfail.spectrum` docstring.
+    the :mod:`granfail.spectrum` docstring. ``rhs`` (a replicated vector):
+    ``result.pinv`` is then ``A^+ rhs`` from ``lu_pinv``'s factorisation and
+    the result's null bases (:meth:`LuPinv.pinv_solve`), or None when
+    another method answered or its residual check failed.
     """
     kw = dict(comm=comm, options_prefix=options_prefix, want_left=want_left, parameters=parameters,
-              null_rtol=null_rtol, mumps_check=mumps_check, time_limit=time_limit)
+              null_rtol=null_rtol, mumps_check=mumps_check, time_limit=time_limit, rhs=rhs)
     if method is None:
         method = knob(SolverOptions(options_prefix, {}), "method", None) or DEFAULT_METHOD
     if method != "auto":
@@ -326,6 +329,11 @@ def _check_null_decided(sig, residuals, smax, null_rtol, paired, method, prefix)
             "ambiguous_null")
 
 
+def _check_rhs(rhs, n: int) -> None:
+    if rhs is not None and np.shape(rhs) != (n,):
+        raise ValueError(f"rhs has shape {np.shape(rhs)}, the matrix {n} rows: one vector of {n} entries")
+
+
 def _details(solver, nsv: int, n: int) -> dict:
     """The method's details, and ``request_capped`` (the most it can return) when ``nsv`` exceeds that."""
     out = solver.details()
@@ -336,10 +344,11 @@ def _details(solver, nsv: int, n: int) -> dict:
 
 
 def _smallest(A, nsv, comm, options_prefix, method, want_left, parameters, null_rtol, mumps_check,
-              time_limit) -> SpectrumResult:
+              time_limit, rhs=None) -> SpectrumResult:
     t_start = time.perf_counter()
     PETSc = _PETSc()
     n = _check_arguments(A, nsv, comm, method)
+    _check_rhs(rhs, n)
     opts = SolverOptions(options_prefix, METHODS[method], parameters)
     knobs = Knobs.from_options(opts, null_rtol=null_rtol, mumps_check=mumps_check, time_limit=time_limit)
     timer = Timer()
@@ -350,8 +359,13 @@ def _smallest(A, nsv, comm, options_prefix, method, want_left, parameters, null_
         raise SpectrumError("the matrix is zero: no singular values to resolve", "degenerate")
 
     solver = CLASSES[method](A, opts, knobs, smax, timer)
+    pinv = None
     try:
         sig, Vr, U, residuals, grown = _triplets(A, solver, nsv, n, knobs, smax, want_left, opts, method)
+        if rhs is not None and isinstance(solver, LuPinv) and U is not None:
+            d = null_count(sig, smax, knobs.null_rtol)
+            with timer("pinv_solve"):
+                pinv = solver.pinv_solve(np.asarray(rhs, float), Vr[:, :d], U[:, :d])
     except PETSc.Error as exc:
         lines = [ln.strip("[0123456789] ") for ln in str(exc).splitlines()]
         what = next((ln for ln in reversed(lines) if ln and " at ./" not in ln and "() at " not in ln), "")
@@ -380,7 +394,8 @@ def _smallest(A, nsv, comm, options_prefix, method, want_left, parameters, null_
         values=sig, right=Vr, left=U, residuals=residuals, sigma_max=smax, null_rtol=knobs.null_rtol,
         null_dim=null_dim, null_dim_mumps=null_mumps, converged=True, solver=solver_text,
         wall_time=time.perf_counter() - t_start, nsv_requested=int(nsv), n_iterations=solver.its,
-        method=method, options=effective, timings=dict(timer.t), grown=grown, details=_details(solver, nsv, n))
+        method=method, options=effective, timings=dict(timer.t), grown=grown, details=_details(solver, nsv, n),
+        pinv=pinv)
 
 
 @dataclass
@@ -394,13 +409,15 @@ class NullSpaces:
     sigma_max: float
     null_rtol: float
     method: str
+    pinv: np.ndarray | None = field(default=None, repr=False)   # A^+ rhs when asked for (null_spaces)
 
     @property
     def dim(self) -> int:
         return int(self.right.shape[1])
 
 
-def null_spaces(A, comm=None, options_prefix: str = "granfail_svd_", null_rtol: float | None = None) -> NullSpaces:
+def null_spaces(A, comm=None, options_prefix: str = "granfail_svd_", null_rtol: float | None = None,
+                rhs=None) -> NullSpaces:
     """The null spaces of A alone, without its smallest nonzero triplets: steps 1-3 of ``lu_pinv``
     (one LU with null pivots, the generalised-inverse check, the bases from the two oblique
     projectors), which is what a pseudoinverse needs and a small part of a whole spectrum's cost.
@@ -409,10 +426,11 @@ def null_spaces(A, comm=None, options_prefix: str = "granfail_svd_", null_rtol: 
     and left bases differ in size (a direction lost in rounding or missed by the pivots) or a PETSc
     error occurs, the null part of :func:`smallest_singular_triplets` (``auto``) is returned
     instead; its checks then apply. Options as for :func:`smallest_singular_triplets` under
-    ``options_prefix`` (the ``lu_pinv`` ones).
+    ``options_prefix`` (the ``lu_pinv`` ones). ``rhs``: ``pinv`` is then ``A^+ rhs`` from the
+    same factorisation (:meth:`LuPinv.pinv_solve`), or None (the fallback, or a failed residual check).
     """
     PETSc = _PETSc()
-    _check_arguments(A, 1, comm, "lu_pinv")
+    _check_rhs(rhs, _check_arguments(A, 1, comm, "lu_pinv"))
     opts = SolverOptions(options_prefix, METHODS["lu_pinv"], None)
     knobs = Knobs.from_options(opts, null_rtol=null_rtol)
     smax = _sigma_max(A, knobs.power_its)
@@ -422,14 +440,16 @@ def null_spaces(A, comm=None, options_prefix: str = "granfail_svd_", null_rtol: 
         solver = LuPinv(A, opts, knobs, smax, Timer())
         try:
             NR, NL, s = solver._null_spaces(strict=True)
+            x = None if rhs is None else solver.pinv_solve(np.asarray(rhs, float), NR, NL)
         finally:
             solver.destroy()
-        return NullSpaces(NR, NL, np.asarray(s), smax, knobs.null_rtol, "lu_pinv null bases")
+        return NullSpaces(NR, NL, np.asarray(s), smax, knobs.null_rtol, "lu_pinv null bases", pinv=x)
     except (SpectrumError, PETSc.Error):
-        res = smallest_singular_triplets(A, nsv=10, comm=comm, options_prefix=options_prefix, null_rtol=null_rtol)
+        res = smallest_singular_triplets(A, nsv=10, comm=comm, options_prefix=options_prefix, null_rtol=null_rtol,
+                                         rhs=rhs)
         d = res.null_dim
         return NullSpaces(res.right[:, :d], res.left[:, :d], res.values[:d], res.sigma_max, res.null_rtol,
-                          f"the null part of {res.method}")
+                          f"the null part of {res.method}", pinv=res.pinv)
 
 
 def dense_singular_triplets(A_dense, nsv: int = 10, null_rtol: float = NULL_RTOL) -> SpectrumResult:

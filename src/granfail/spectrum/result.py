@@ -66,7 +66,9 @@ class SpectrumResult:
     ``residuals`` is ``(k, 2)``: ``|A v - sigma u|`` and ``|A^T u - sigma v|``
     (without left vectors: ``|A^T A v - sigma^2 v| / sigma_max`` and 0).
     ``k >= nsv_requested``; it exceeds it when the null space is larger
-    (the request grew until a non-null value was returned).
+    (the request grew until a non-null value was returned). ``pinv``:
+    ``A^+ rhs`` for the ``rhs`` of the call, from the method's own
+    factorisation (``lu_pinv``), else None.
     """
 
     values: np.ndarray
@@ -87,6 +89,7 @@ class SpectrumResult:
     timings: dict = field(default_factory=dict)
     grown: bool = False
     details: dict = field(default_factory=dict)
+    pinv: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def null_dim_agrees(self) -> bool | None:

@@ -142,8 +142,8 @@ class QuasiStatic:
 
 def quasistatic_state(net, dofs, params, eps: float, lapack_max_dofs: int = PROBE_LAPACK_MAX_DOFS) -> QuasiStatic:
     """:class:`QuasiStatic` of a force network with contacts: up to ``lapack_max_dofs`` the null
-    space and v_th from one SVD (as the probes' dense path), else MUMPS's null spaces
-    (:func:`~granfail.spectrum.null_spaces`) and the bordered solve."""
+    space and v_th from one SVD (as the probes' dense path), else MUMPS's null spaces and v_th
+    from the same factorisation (:func:`~granfail.spectrum.null_spaces`), or the bordered solve."""
     law = params.contact
     f = load_rate_vector(dofs, eps)
     if dofs.size <= lapack_max_dofs:
@@ -153,8 +153,9 @@ def quasistatic_state(net, dofs, params, eps: float, lapack_max_dofs: int = PROB
         return QuasiStatic(net, dofs, k.tocsr(), kg.tocsr(), Z, vth, f)
     stf = assemble(net, law)
     try:
-        ns = null_spaces(stf.k, options_prefix="granfail_trigger_svd_")
-        vth = pinv_velocities(stf, f, null_vectors=ns.right, left_null_vectors=ns.left).v
+        ns = null_spaces(stf.k, options_prefix="granfail_trigger_svd_", rhs=f)
+        vth = ns.pinv if ns.pinv is not None else \
+            pinv_velocities(stf, f, null_vectors=ns.right, left_null_vectors=ns.left).v
         return QuasiStatic(net, dofs, stf.k_csr, stf.k_geo_csr, ns.right, vth, f)
     finally:
         stf.destroy()

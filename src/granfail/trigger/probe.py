@@ -263,19 +263,24 @@ def probe_state(state: State, params: SceneParams, protocol: LoadingProtocol, t_
         from ..spectrum import null_spaces, smallest_singular_triplets
         try:
             if spectrum:
-                res = smallest_singular_triplets(stf.k, nsv=10, comm=comm, options_prefix="granfail_trigger_svd_")
+                res = smallest_singular_triplets(stf.k, nsv=10, comm=comm, options_prefix="granfail_trigger_svd_",
+                                                 rhs=fdot)
+                vth = res.pinv
                 modes = classify_null_modes(res.right[:, :res.null_dim], net, dofs)
                 Z = res.right[:, :res.null_dim]
                 Y = res.left[:, :res.null_dim] if res.left is not None else None
                 smallest = res.values[0] if res.values.size else math.nan
             else:
                 # v_th needs the null spaces only: no smallest nonzero triplets, no null-mode classes
-                ns = null_spaces(stf.k, comm=comm, options_prefix="granfail_trigger_svd_")
-                Z, Y = ns.right, ns.left
+                ns = null_spaces(stf.k, comm=comm, options_prefix="granfail_trigger_svd_", rhs=fdot)
+                Z, Y, vth = ns.right, ns.left, ns.pinv
                 smallest = float(ns.norms.min()) if ns.dim else math.nan
             clock = _lap(pr, "spectrum", clock)
-            vth = pinv_velocities(stf, fdot, null_vectors=Z, left_null_vectors=Y, comm=comm).v
-            clock = _lap(pr, "pinv", clock)
+            if vth is None:
+                # v_th from the spectrum's own factorisation (Eq. 19, P_R G P_L f) when it had one and
+                # its residual passed; else the bordered solve
+                vth = pinv_velocities(stf, fdot, null_vectors=Z, left_null_vectors=Y, comm=comm).v
+                clock = _lap(pr, "pinv", clock)
         finally:
             stf.destroy()
     m = stability_measures(stf, state, eps, v_th=vth, nontrivial=None)

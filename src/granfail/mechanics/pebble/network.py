@@ -53,10 +53,13 @@ class PebbleTracker:
     A change of one contact costs a local re-derivation and a few pebble searches; a fresh game
     costs a search per row. When the contacts that changed since the last state are more than
     ``rebuild_fraction`` of the contacts with a bar in either state (states far apart along the
-    loading), the game is made afresh instead (1: never): the count is the same either way.
+    loading), the game is made afresh instead (1: never): the count is the same either way. The
+    default, 1/256 (about m/128 changes for m contacts), lies at or below where the two cost the
+    same near failure: measured 20 ms a change against 1.5 s afresh at N = 4096 (75 changes,
+    m = 11000) and 0.1 s against 50 s at N = 16384 (500 changes, m = 45000).
     """
 
-    def __init__(self, rebuild_fraction: float = 1 / 64):
+    def __init__(self, rebuild_fraction: float = 1 / 256):
         if not 0 <= rebuild_fraction <= 1:
             raise ValueError(f"rebuild_fraction must be in [0, 1], not {rebuild_fraction}")
         self.rebuild_fraction = float(rebuild_fraction)
