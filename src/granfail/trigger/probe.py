@@ -19,9 +19,11 @@ wall velocities), restricted to the DOFs of k.
 
 Small systems (at most ``lapack_max_dofs`` DOFs) use LAPACK: the SVD of a
 200 x 200 matrix costs less than assembling it in PETSc. Larger ones use
-PETSc/SLEPc (:func:`granfail.spectrum.smallest_singular_triplets`, options
-under ``-granfail_trigger_svd_``, and the bordered pseudoinverse of
-:func:`granfail.mechanics.modes.pinv_velocities`, options under ``-granfail_pinv_``).
+PETSc/SLEPc (:func:`granfail.spectrum.smallest_singular_triplets` or
+:func:`~granfail.spectrum.null_spaces`, options under ``-granfail_trigger_svd_``),
+with v_th from the same factorisation; only when that has none, or its
+residual fails, the bordered pseudoinverse of
+:func:`granfail.mechanics.modes.pinv_velocities` (options under ``-granfail_pinv_``).
 
 Eq. 28 with the project's signs (convention: ``k_tot = k + k_geo`` is
 ``-d(cF)/du``, so ``c_dot F = -k_geo v``)::
