@@ -985,7 +985,9 @@ def block_split_table(arg: str) -> str:
         ratio = r.get("analysis_over_dem")
         rows.append((str(r["n"]), str(r["seed"]), r["mechanism"], f"{m['wall_s']:.3g}",
                      "-" if dem is None else f"{dem:.3g}" + ("" if here is not None else " (as recorded)"),
-                     "-" if ratio is None else f"{ratio:.2f}" + (" (met)" if ratio <= r["target"] else " (not met)"),
+                     "-" if ratio is None else f"{ratio:.2f}" + (
+                         " (DEM as recorded: no target figure)" if here is None
+                         else " (met)" if ratio <= r["target"] else " (not met)"),
                      *(f"{m[p]:.3g}" for p in parts)))
     return table(["N", "seed", "mechanism", "analysis (s)", "DEM (s)", "analysis / DEM (target 0.3)",
                   *(p.replace("probe_", "probes: ") for p in parts)], rows)
