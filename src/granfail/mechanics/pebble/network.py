@@ -73,32 +73,34 @@ class PebbleTracker:
 
     @staticmethod
     def _bars(net, dofs, n: int):
+        """The contacts with a bar: their keys ``n lo + hi`` (grain ids lo < hi, also their ranks),
+        bars, and the wall contacts' keys ``4 grain + wall``."""
         i = np.asarray(net.i, np.int64)[dofs.pairs]
         j = np.asarray(net.j, np.int64)[dofs.pairs]
-        lo, hi = np.minimum(i, j), np.maximum(i, j)
         bars = bars_from_status(np.asarray(net.status)[dofs.pairs]).astype(np.int64)
+        keep = bars > 0
+        keys = (np.minimum(i, j) * n + np.maximum(i, j))[keep]
         wg = np.asarray(net.wall_grain, np.int64)[dofs.wall_contacts]
         ww = np.asarray(net.wall_id, np.int64)[dofs.wall_contacts]
-        keep = bars > 0
-        return lo[keep], hi[keep], bars[keep], wg, ww
+        return keys, bars[keep], _N_WALLS * wg + ww
 
-    def _fresh(self, n: int, lo, hi, bars, wg, ww) -> None:
-        keys = lo * n + hi
-        self.game = PebbleGame(n, np.stack([lo, hi], axis=1), bars, wg, ww, None, n_walls=_N_WALLS, ranks=keys)
+    def _fresh(self, n: int, keys, bars, wkeys) -> None:
+        self.game = PebbleGame(n, np.stack([keys // n, keys % n], axis=1), bars, wkeys // _N_WALLS,
+                               wkeys % _N_WALLS, None, n_walls=_N_WALLS, ranks=keys)
         self._n = n
         self._contact = dict(zip(keys.tolist(), range(keys.size)))
-        self._wall = dict(zip((_N_WALLS * wg + ww).tolist(), range(wg.size)))
+        self._wall = dict(zip(wkeys.tolist(), range(wkeys.size)))
         self.rebuilds += 1
 
     def count(self, net, dofs) -> PebbleCount:
         """The count of ``net`` on the bodies of its DOF map ``dofs``."""
         n = int(dofs.n_total)
-        lo, hi, bars, wg, ww = self._bars(net, dofs, n)
+        keys, bars, wkeys = self._bars(net, dofs, n)
         if self.game is None or n != self._n:
-            self._fresh(n, lo, hi, bars, wg, ww)
+            self._fresh(n, keys, bars, wkeys)
         else:
-            want = dict(zip((lo * n + hi).tolist(), bars.tolist()))
-            want_w = set((_N_WALLS * wg + ww).tolist())
+            want = dict(zip(keys.tolist(), bars.tolist()))
+            want_w = set(wkeys.tolist())
             g = self.game
             gb, gw = g.bars, g.wbars
             diff = [(key, 0) for key, c in self._contact.items() if gb[c] and key not in want]
@@ -106,7 +108,7 @@ class PebbleTracker:
             diff_w = [(key, 0) for key, b in self._wall.items() if gw[b] and key not in want_w]
             diff_w += [(key, 1) for key in want_w if key not in self._wall or not gw[self._wall[key]]]
             if len(diff) + len(diff_w) > self.rebuild_fraction * (self._barred + len(want) + len(want_w)):
-                self._fresh(n, lo, hi, bars, wg, ww)
+                self._fresh(n, keys, bars, wkeys)
             else:
                 # openings first: a bar that leaves frees pebbles the new ones may take
                 diff.sort(key=lambda kb: kb[1])
@@ -121,7 +123,7 @@ class PebbleTracker:
                         k = self._wall[key] = g.add_wall_contact(key // _N_WALLS, key % _N_WALLS)
                     g.set_wall_contact(k, b)
                 self.changes += len(diff) + len(diff_w)
-        self._barred = int(bars.size + wg.size)
+        self._barred = int(bars.size + wkeys.size)
         idle = np.flatnonzero(dofs.rattler)
         idle_walls = np.setdiff1d(np.arange(_N_WALLS), dofs.walls)
         g = self.game
