@@ -262,6 +262,10 @@ SUMMARY_NOTES = {
     "trigger_mechanism": "`null_mode`, `instability`, `ambushed`, the large-packing classes `divergence` and "
                          "`flutter` (where rules 1-4 leave a packing), or `unclassified`",
     "trigger_reason": "which rule decided, or why none did (and which onset try found the rise)",
+    "unclassified_because": "for an unclassified packing, why, as one code: `not_analysable`, "
+                            "`unstable_not_followed`, `later_rise_fast`, `later_rate_unmeasured`, "
+                            "`no_later_change` or `no_trigger` (`granfail.trigger.classify.UNCLASSIFIED_BECAUSE`); "
+                            "null otherwise",
     "trigger_status_change": "the net status changes of the trigger: a list of `{i, j, old, new, t}` "
                              "(`j = -(w+1)` for wall w, statuses by name)",
     "trigger_kind": "`sliding`, `opening`, `closing`, `sticking`, `reversal`, `compound` or `none`",

@@ -130,6 +130,7 @@ def test_trigger_run_on_a_run_without_failure(tmp_path):
     o = run_to_folder(SceneParams(n=16, seed=1), PreparationProtocol(), LoadingProtocol(t_max=5.0), out)
     assert not o.summary["failure_detected"]
     assert o.trigger.status == "no-failure" and o.summary["trigger_mechanism"] == "unclassified"
+    assert o.summary["unclassified_because"] == "no_trigger"
     rep = trigger_run(out)
     assert rep.status == "no-failure"
 
@@ -167,6 +168,7 @@ def test_null_mode_rule():
     # a new mode the motion does not follow is not a null-mode trigger
     c = classify(P(), P(null_nontrivial=1), [P()] * 3, [0.2, 0.3, 0.4], [])
     assert c.mechanism == "unclassified" and "does not follow" in c.reason
+    assert c.unclassified_because == "unstable_not_followed"
 
 
 def test_instability_rule():
@@ -179,7 +181,11 @@ def test_instability_rule():
     assert c.mechanism == "instability" and "geometric" in c.reason
     # unstable prediction, but the motion stays where it was
     c = classify(P(), after, [P(vktotv_over_vv=0.99), P(vktotv_over_vv=0.98)], [], [])
-    assert c.mechanism == "unclassified"
+    assert c.mechanism == "unclassified" and c.unclassified_because == "unstable_not_followed"
+    # a classified packing carries no code; a state that cannot be analysed has its own
+    assert classify(P(), after, [P(vktotv_over_vv=-0.1)], [], []).unclassified_because == ""
+    c = classify(P(), P(ok=False, why="no contacts"), [], [], [])
+    assert c.mechanism == "unclassified" and c.unclassified_because == "not_analysable"
 
 
 def test_ambushed_rule():
@@ -192,9 +198,15 @@ def test_ambushed_rule():
     fast = LaterChange(event=7, before=second.before, after=second.after, during=second.during, early_rate=12.0)
     c = classify(P(), stable, [P()], [], [fast], exponential_rate=10.0)
     assert c.mechanism == "unclassified" and "not slower" in c.reason
+    assert c.unclassified_because == "later_rise_fast"
     # stable and nothing later makes it unstable
     c = classify(P(), stable, [P()], [], [], exponential_rate=10.0)
     assert c.mechanism == "unclassified" and "stable after the trigger" in c.reason
+    assert c.unclassified_because == "no_later_change"
+    # a later change that brings nothing either
+    calm = dataclasses.replace(second, after=P(), during=[P()])
+    c = classify(P(), stable, [P()], [], [calm], exponential_rate=10.0)
+    assert c.unclassified_because == "no_later_change" and "none of the 1 later change" in c.reason
     # no total fit (a slow rise): the rise after the second change is the exponential phase
     slow = dataclasses.replace(second, late_rate=4.0)
     c = classify(P(), stable, [P()], [], [slow], exponential_rate=math.nan)
@@ -203,6 +215,7 @@ def test_ambushed_rule():
     assert c.mechanism == "unclassified" and "not slower" in c.reason and "the rise after it" in c.reason
     c = classify(P(), stable, [P()], [], [second], exponential_rate=math.nan)     # neither rate
     assert c.mechanism == "unclassified" and "could not be measured" in c.reason
+    assert c.unclassified_because == "later_rate_unmeasured"
     # where the total fit exists it decides, whatever the rise after the change
     c = classify(P(), stable, [P()], [], [dataclasses.replace(second, late_rate=0.5)], exponential_rate=10.0)
     assert c.mechanism == "ambushed" and c.exponential_rate == 10.0

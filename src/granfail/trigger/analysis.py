@@ -255,6 +255,7 @@ class _Analysis:
         if searched and (m.mechanism == "unclassified" or m.by_dynamics or rep.later_search.found >= 0):
             m.reason += rep.later_search.describe()
         rep.mechanism, rep.reason, rep.max_overlap = m.mechanism, rep.reason + m.reason, m.max_overlap
+        rep.unclassified_because = m.unclassified_because
         rep.dynamic_mechanism, rep.dynamic_reason, rep.dynamic_overlap = (m.dynamic_mechanism, m.dynamic_reason,
                                                                           m.dynamic_overlap)
         rep.localisation = localise(rep.after, after_state, s_p, rep.mechanism, rep.changes[0] if rep.changes else None)

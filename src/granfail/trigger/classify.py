@@ -43,7 +43,9 @@ Rules, in this order (every threshold is a field of :class:`ClassifyCriterion`):
    none (E_kin does not rise tenfold within 1 after the trigger: slow
    failures of large packings), the log-rate from the second change to the
    end of the rise searched (``LaterChange.late_rate``).
-4. otherwise **unclassified**, with the reason.
+4. otherwise **unclassified**, with the reason, in words
+   (:attr:`Classification.reason`) and as one of the codes of
+   :data:`UNCLASSIFIED_BECAUSE` (:attr:`Classification.unclassified_because`).
 
 Where a rule cannot be evaluated (a probe without contacts, no spectrum) it
 does not fire; the reason lists what was missing.
@@ -106,12 +108,23 @@ from ..params import ParameterError, check_int, check_real
 from .dynamics import DynamicProbe
 from .probe import Probe
 
-__all__ = ["MECHANISMS", "RULE_SETS", "ClassifyCriterion", "DynamicEvidence", "LaterChange", "Classification",
+__all__ = ["MECHANISMS", "RULE_SETS", "UNCLASSIFIED_BECAUSE", "ClassifyCriterion", "DynamicEvidence", "LaterChange", "Classification",
            "classify", "dynamic_rule"]
 
 MECHANISMS = ("instability", "null_mode", "ambushed", "divergence", "flutter", "unclassified")
 #: the rule sets of :func:`classify`: the project's (module docstring, rules 1-4) and the paper's (Sec. V E)
 RULE_SETS = ("project", "paper", "paper_literal")
+#: why rules 1-4 (and 5-6, where they ran) leave a packing unclassified, one code each:
+#: ``not_analysable``: a probe before or after the trigger has no usable state (no contacts, no spectrum);
+#: ``unstable_not_followed``: the state just after the trigger is not stable (a new nontrivial null mode,
+#: or a negative quasi-static form) but the motion follows none of it;
+#: ``later_rise_fast``: stable after the trigger, a later change brings a null mode or an instability, but
+#: E_kin does not rise slower than exponentially before it (rule 3's slow first rise fails);
+#: ``later_rate_unmeasured``: the same, but the early rise rate could not be measured;
+#: ``no_later_change``: stable after the trigger and none of the later changes examined brings a null mode
+#: or an instability. The trigger analysis adds ``no_trigger`` for a run whose rise it could not find.
+UNCLASSIFIED_BECAUSE = ("not_analysable", "unstable_not_followed", "later_rise_fast", "later_rate_unmeasured",
+                        "no_later_change", "no_trigger")
 
 
 @dataclass(frozen=True)
@@ -184,7 +197,9 @@ class Classification:
     change may decide (the ambushed rule). ``dynamic_mechanism``,
     ``dynamic_reason``, ``dynamic_overlap``: what rules 5 and 6 say of the
     packing whatever decided (:func:`dynamic_rule`); ``by_dynamics``: they
-    decided (rules 1-4 left it unclassified)."""
+    decided (rules 1-4 left it unclassified). ``unclassified_because``: for an
+    unclassified packing, the code of :data:`UNCLASSIFIED_BECAUSE` that says why
+    ("" otherwise)."""
 
     mechanism: str
     reason: str
@@ -199,6 +214,7 @@ class Classification:
     dynamic_reason: str = ""
     dynamic_overlap: float = math.nan
     by_dynamics: bool = False   # the large-packing classes decided (rules 1-4 left it unclassified)
+    unclassified_because: str = ""
 
 
 def finite(x) -> bool:
@@ -286,7 +302,7 @@ def classify(before: Probe, after: Probe, during: list, overlaps: list, later: l
     out.dynamic_mechanism, out.dynamic_reason, out.dynamic_overlap = mech, why, best
     if mech and criterion.dynamic_classes and out.mechanism == "unclassified" and before.ok and after.ok:
         out.reason = f"{why} (rules 1-4: {out.reason})"
-        out.mechanism, out.by_dynamics = mech, True
+        out.mechanism, out.by_dynamics, out.unclassified_because = mech, True, ""
     return out
 
 
@@ -322,7 +338,7 @@ def _classify(before, after, during, overlaps, later, exponential_rate, criterio
     if not (before.ok and after.ok):
         bad = before if not before.ok else after
         return Classification("unclassified", f"cannot analyse the state {'before' if bad is before else 'after'} "
-                              f"the trigger: {bad.why}")
+                              f"the trigger: {bad.why}", unclassified_because="not_analysable")
     decide = {"project": _unstable, "paper": _paper_decide, "paper_literal": _paper_literal_decide}[c.rule_set]
     mech, why, new, best = decide(before, after, during, overlaps, c)
     out = Classification(mech or "unclassified", why, max_overlap=best, new_null_modes=new,
@@ -332,7 +348,7 @@ def _classify(before, after, during, overlaps, later, exponential_rate, criterio
     stable = (finite(after.vthkvth_over_vthvth) and after.vthkvth_over_vthvth > 0
               and (not finite(after.vthktotvth_over_vthvth) or after.vthktotvth_over_vthvth > 0) and new <= 0)
     if not stable:
-        out.reason = f"neither rule decides: {why}"
+        out.reason, out.unclassified_because = f"neither rule decides: {why}", "unstable_not_followed"
         return out
     out.stable_after = True
     return _ambushed(out, after, later, exponential_rate, decide, c, best, new)
@@ -356,11 +372,13 @@ def _ambushed(out: Classification, after: Probe, later, exponential_rate: float,
         if not (finite(early_rate) and finite(rate) and rate > 0):
             out.reason = (f"stable after the trigger; a later change brings {m2}, but the early rise rate "
                           "could not be measured")
+            out.unclassified_because = "later_rate_unmeasured"
             return out
         out.exponential_rate = rate
         if early_rate >= c.slow_rise_factor * rate:
             out.reason = (f"stable after the trigger; a later change brings {m2}, but the rise is not slower "
                           f"than exponential at first (rate {early_rate:.3g} vs {rate:.3g}{of})")
+            out.unclassified_because = "later_rise_fast"
             return out
         return Classification("ambushed", f"stable after the trigger, slow first rise (rate {early_rate:.3g} vs "
                               f"{rate:.3g}{of}); the later change brings {m2}: {why2}",
@@ -369,6 +387,7 @@ def _ambushed(out: Classification, after: Probe, later, exponential_rate: float,
     out.reason = (f"stable after the trigger (v_th k v_th = {after.vthkvth_over_vthvth:.3g}, v_th k_tot v_th = "
                   f"{after.vthktotvth_over_vthvth:.3g}) and none of the {examined} later change(s) examined brings "
                   "a null mode or an instability")
+    out.unclassified_because = "no_later_change"
     if last is not None:
         # the last one examined is the one the search of the rest found unstable, when it found one:
         # why rules 1 and 2 still do not fire there is what a reader of a large packing needs

@@ -23,7 +23,8 @@ APPROACH_KEYS = ("approach_points", "approach_hill_lost", "approach_hill_negativ
                  "approach_compliance_ratio", "approach_avalanche_max_size", "approach_avalanche_max_extent")
 
 #: the top-level keys the trigger analysis adds to summary.json
-SUMMARY_KEYS = ("t_trigger", "R_trigger", "trigger_mechanism", "trigger_reason", "trigger_status_change",
+SUMMARY_KEYS = ("t_trigger", "R_trigger", "trigger_mechanism", "trigger_reason", "unclassified_because",
+                "trigger_status_change",
                 "trigger_kind", "second_status_change", "second_mechanism", "beta_total_fit", "beta_best_fit",
                 "beta_theory", "energy_contributions", "H_initial", "H_before", "H_at", "H_after",
                 "null_modes_before", "null_modes_at", "null_modes_during", "null_loops_before", "null_loops_at",
@@ -53,6 +54,8 @@ class TriggerReport:
     status: str
     mechanism: str = "unclassified"
     reason: str = ""
+    # why an unclassified packing stays so, a code of classify.UNCLASSIFIED_BECAUSE ("" when classified)
+    unclassified_because: str = "no_trigger"
     t_trigger: float = math.nan
     R_trigger: float = math.nan
     t_failure: float = math.nan
@@ -118,6 +121,7 @@ class TriggerReport:
         return {
             "t_trigger": num(self.t_trigger), "R_trigger": num(self.R_trigger),
             "trigger_mechanism": self.mechanism, "trigger_reason": self.reason,
+            "unclassified_because": (self.unclassified_because or None) if self.mechanism == "unclassified" else None,
             "trigger_status_change": [{"i": c.i, "j": c.j, "old": c.old, "new": c.new, "t": c.t}
                                       for c in net_changes(self.changes)],
             "trigger_kind": self.kind or None,
