@@ -18,8 +18,11 @@ from granfail.linalg.runtime import PETSc
 from granfail.dem.contacts import contact_network
 from granfail.params import SceneParams
 from granfail.dem.protocols import LoadingProtocol, PreparationProtocol, load, prepare
-from granfail.spectrum import RESIDUAL_RTOL, SMALL_RTOL, smallest_singular_triplets
+from granfail.linalg.blocks import empty_lines, replicated_csr
+from granfail.spectrum import RESIDUAL_RTOL, SMALL_RTOL, null_spaces, smallest_singular_triplets
 from granfail.mechanics.stiffness import assemble_coo, csr_to_petsc, dof_map
+from test_spectrum_empty_lines import _bound, _emptied, _local_rows, _reference
+from test_spectrum_methods import known_null_matrix
 
 EPS = np.finfo(float).eps
 
@@ -136,5 +139,41 @@ def test_ranks_match_one(loaded_k, method, which):
             check(g <= gap_bound, f"B3 null {side} subspaces: {g:.2e} > {gap_bound:.2e}")
         # every rank holds the same gathered answer (replicated, computed alike)
         check(np.array_equal(mine, other), "the ranks hold different answers")
+    check.run(compare)
+    agree(mpi, check)
+
+
+@pytest.mark.mpi
+def test_empty_lines_and_local_left_null_vectors_on_ranks():
+    """The exact null vectors of lu_pinv's step 3 are found alike on one rank and on several:
+    empty_lines and replicated_csr of a distributed matrix against the serial ones, and the null
+    spaces of a matrix with empty columns and local left null vectors (test_spectrum_empty_lines)."""
+    comm = PETSc.COMM_WORLD
+    mpi = comm.tompi4py()
+    check = Checks()
+    a, Z = known_null_matrix(d=12, seed=11)
+    free = np.setdiff1d(np.arange(a.shape[0]), np.flatnonzero(np.abs(Z).sum(axis=1)))
+    lines = np.sort(np.random.default_rng(5).choice(free, size=6, replace=False))
+    a = _emptied(_local_rows(a, lines), lines, rows=False)
+    dense, _, _, sv = _reference(a)
+    serial = check.run(null_spaces, csr_to_petsc(a, PETSc.COMM_SELF))
+    agree(mpi, check)
+    A = csr_to_petsc(a, comm)
+    cols, rows, whole = empty_lines(A), empty_lines(A, transpose=True), replicated_csr(A)
+    par = null_spaces(A, comm=comm)
+    A.destroy()
+
+    def compare():
+        check(cols.tolist() == lines.tolist(), (cols, lines))
+        check(rows.size == 0, rows)
+        check((whole != a).nnz == 0 and whole.shape == a.shape, "replicated_csr differs from the matrix")
+        check(par.method == serial.method == "lu_pinv null bases", (par.method, serial.method))
+        check(par.dim == serial.dim, (par.dim, serial.dim))
+        d = par.dim
+        for side, t in (("right", False), ("left", True)):
+            g = _subspace_gap(getattr(par, side), getattr(serial, side))
+            # each within Wedin's bound of the exact null space, so within the sum of each other
+            b = _bound(dense, getattr(par, side), sv, d, t) + _bound(dense, getattr(serial, side), sv, d, t)
+            check(g <= b, f"{side} null spaces of 1 and {comm.getSize()} ranks: gap {g:.2e} > {b:.2e}")
     check.run(compare)
     agree(mpi, check)

@@ -24,11 +24,12 @@ the package, so that importing this module does not start it.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 __all__ = ["gather", "apply", "orthonormal", "range_basis", "rayleigh_ritz", "random_block", "random_chunks",
            "project_out",
            "ProjectedOperator", "mumps_lu", "mumps_setup", "mumps_null_pivot_detection", "mat_solve", "is_symmetric", "release",
-           "fmatmul", "GRAM_RTOL"]
+           "fmatmul", "hcat", "empty_lines", "replicated_csr", "GRAM_RTOL"]
 
 
 def _PETSc():
@@ -180,6 +181,19 @@ def fmatmul(B: np.ndarray, M: np.ndarray) -> np.ndarray:
     return (M.T @ B.T).T
 
 
+def hcat(blocks) -> np.ndarray:
+    """The blocks side by side, column-major: ``np.hstack`` of column-major blocks returns a row-major
+    array, and every later column-major use (PETSc, the triangular solves) copies it once more."""
+    blocks = list(blocks)
+    n = blocks[0].shape[0]
+    out = np.empty((n, sum(b.shape[1] for b in blocks)), order="F")
+    j = 0
+    for b in blocks:
+        out[:, j:j + b.shape[1]] = b
+        j += b.shape[1]
+    return out
+
+
 def _second_pass(Q: np.ndarray) -> np.ndarray:
     """Q made orthonormal to n eps (the rounding of B5) by one Cholesky step, unless it already is.
 
@@ -254,30 +268,45 @@ class ProjectedOperator:
 
     ``solve(x, y)`` applies S and ``solve_t(x, y)`` its transpose (the
     transpose of the shell is ``P_in S^T P_out``). ``Z_in``/``Z_out`` are
-    replicated bases (or None); ``passes`` is handed to :func:`project_out`.
-    ``solves`` counts the applications.
+    replicated bases (or None); ``passes`` is handed to :func:`project_out`;
+    ``units_in``/``units_out``: the global indices j of the first columns of a basis that are the
+    unit vectors e_j (see ``_split``). ``solves`` counts the applications.
     """
 
     def __init__(self, solve, Z_in: np.ndarray | None, Z_out: np.ndarray | None, r0: int, r1: int, comm,
-                 solve_t=None, passes: int = 2):
+                 solve_t=None, passes: int = 2, units_in=None, units_out=None):
         self.solve, self.solve_t, self.comm, self.passes = solve, solve_t, comm, passes
-        self.Z_in = None if Z_in is None or Z_in.shape[1] == 0 else Z_in[r0:r1]
-        self.Z_out = None if Z_out is None or Z_out.shape[1] == 0 else Z_out[r0:r1]
+        self.Z_in, self.units_in = self._split(Z_in, units_in, r0, r1)
+        self.Z_out, self.units_out = self._split(Z_out, units_out, r0, r1)
         self.solves = 0
+
+    @staticmethod
+    def _split(Z, units, r0, r1):
+        """(local rows of Z's other columns or None, local indices of its unit columns): ``units`` are
+        the global indices j of Z's first columns, each e_j, projected out by zeroing entry j (near
+        failure most of the right null basis is such columns; a product with them is wasted work)."""
+        units = np.zeros(0, dtype=np.int64) if units is None else np.asarray(units, dtype=np.int64)
+        rest = None if Z is None or Z.shape[1] <= len(units) else Z[r0:r1, len(units):]
+        local = units[(units >= r0) & (units < r1)] - r0
+        return rest, local
+
+    def _project(self, a, Z, units):
+        a[units] = 0.0
+        project_out(a, Z, self.comm, self.passes)
 
     def _apply(self, op, x, y, first, second):
         t = x.copy()
-        project_out(t.getArray(), first, self.comm, self.passes)
+        self._project(t.getArray(), *first)
         op(t, y)
-        project_out(y.getArray(), second, self.comm, self.passes)
+        self._project(y.getArray(), *second)
         t.destroy()
         self.solves += 1
 
     def mult(self, mat, x, y):
-        self._apply(self.solve, x, y, self.Z_in, self.Z_out)
+        self._apply(self.solve, x, y, (self.Z_in, self.units_in), (self.Z_out, self.units_out))
 
     def multTranspose(self, mat, x, y):
-        self._apply(self.solve_t, x, y, self.Z_out, self.Z_in)
+        self._apply(self.solve_t, x, y, (self.Z_out, self.units_out), (self.Z_in, self.units_in))
 
 
 #: MUMPS's fill-reducing ordering for every factorisation here (ICNTL(7) = 2, approximate minimum fill;
@@ -416,3 +445,38 @@ def is_symmetric(A, scale: float) -> bool:
     paths: slower, not wrong (the stiffness assembly stores both sides of
     every contact's blocks)."""
     return bool(A.isSymmetric(1e-14 * scale))
+
+
+def empty_lines(A, transpose: bool = False) -> np.ndarray:
+    """Global indices of the columns of A holding no nonzero entry (``transpose``: of its rows),
+    the same on every rank. Each such column j makes the unit vector e_j an exact null vector of
+    A (of A^T for a row); near failure most null modes of k are of this kind (a grain whose
+    contacts all slide or are open spins freely: its rotation column is empty). Read from the
+    local CSR arrays, one pass, no product."""
+    n = A.getSize()[1 if not transpose else 0]
+    comm = A.getComm().tompi4py()
+    ai, aj, av = A.getValuesCSR()
+    r0, _ = A.getOwnershipRange()
+    if transpose:
+        rows = np.repeat(np.arange(len(ai) - 1), np.diff(ai))
+        local = np.bincount(rows, weights=np.abs(av), minlength=len(ai) - 1)
+        empty = r0 + np.flatnonzero(local == 0)
+        return np.concatenate(comm.allgather(empty)) if comm.Get_size() > 1 else empty
+    weight = np.bincount(aj, weights=np.abs(av), minlength=n)
+    if comm.Get_size() > 1:
+        weight = comm.allreduce(weight)   # numpy arrays: summed entry by entry
+    return np.flatnonzero(weight == 0)
+
+
+def replicated_csr(A):
+    """The whole of A as a scipy CSR matrix on every rank (the stiffness is small beside its factors:
+    3.5e6 entries at N = 65536)."""
+    ai, aj, av = A.getValuesCSR()
+    comm = A.getComm().tompi4py()
+    if comm.Get_size() > 1:
+        parts = comm.allgather((ai, aj, av))
+        offsets = np.cumsum([0] + [p[0][-1] for p in parts[:-1]])
+        ai = np.concatenate([parts[0][0]] + [p[0][1:] + o for p, o in zip(parts[1:], offsets[1:])])
+        aj = np.concatenate([p[1] for p in parts])
+        av = np.concatenate([p[2] for p in parts])
+    return sp.csr_matrix((av, aj, ai), shape=A.getSize())

@@ -5,12 +5,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..linalg.blocks import (ProjectedOperator, apply, fmatmul, gather, is_symmetric, mat_solve, mumps_lu, mumps_setup,
-                     orthonormal,
+from ..linalg.blocks import (ProjectedOperator, apply, empty_lines, fmatmul, gather, hcat, is_symmetric, mat_solve,
+                     mumps_lu, mumps_setup, orthonormal, replicated_csr,
                      random_block, random_chunks, range_basis, rayleigh_ritz, release)
+from ..linalg.local_null import local_left_null
 from .block_krylov import largest_eigenpairs
 from .krylov import configure_and_solve
 from .result import SpectrumError, SubspaceMethod, knob
+
+
+#: step 3's rest of a null block at most this wide goes to a Rayleigh-Ritz step (:meth:`LuPinv._basis`)
+RAYLEIGH_RITZ_WIDTH = 16
+#: Gram levels of :meth:`LuPinv._basis` before the Rayleigh-Ritz step takes what is left
+MAX_LEVELS = 8
 
 
 def _PETSc():
@@ -38,9 +45,12 @@ class LuPinv(SubspaceMethod):
        pivot; then the method raises (the default method does not depend on
        MUMPS's count).
     3. ``N_R = range((I - G A) X)``, ``N_L = range((I - G^T A^T) Y)`` for
-       random blocks X, Y of d + 4 columns (these are oblique projectors onto
+       random blocks X, Y of d - z + 4 columns (these are oblique projectors onto
        the null spaces, so a block wider than the nullity captures all of it,
-       with no Krylov multiplicity problem); one block solve per side, the
+       with no Krylov multiplicity problem). The z unit vectors e_j of the
+       empty columns j of A (rows, for N_L) are exact null vectors and join the
+       basis as they are; the block's rows j are zeroed, so it only has to span
+       the rest of the null space. One block solve per side, the
        bases by Gram matrices (:meth:`_null_basis`), N_L = N_R when A is
        symmetric. A side with fewer directions under the cut than MUMPS has
        null pivots is projected a second time (the solve's rounding can lift
@@ -108,6 +118,12 @@ class LuPinv(SubspaceMethod):
         self.ordering = int(self.F.getMumpsInfog(7))  # MUMPS's code of the ordering it used (ICNTL(7))
         self.x, self.y = A.createVecs()
         self.r0, self.r1 = self.x.getOwnershipRange()
+        # step 3's exact null vectors: e_j for every empty column j (right) and empty row (left)
+        with timer("null_spaces"):
+            cols = empty_lines(A)
+            self.empty = {False: cols, True: cols if self.symmetric else empty_lines(A, transpose=True)}
+        self._local_left = None  # the left null vectors next to the empty columns (_local_left_basis)
+        self._local_norms = np.zeros(0)
 
     def _solve_block(self, X, transpose=False):
         """G X (or G^T X) for a replicated block."""
@@ -158,10 +174,18 @@ class LuPinv(SubspaceMethod):
         orthonormalised by its own SVD and its null directions are those of a
         Rayleigh-Ritz step with A below the cut (joining them to Q changes no
         value by more than ``|A Q|_2``, Weyl). Blocks are freed as soon as they
-        are used (each is n x (d + 4) doubles, 360 MB at N = 65536 near failure).
+        are used (each is n x (d - z + 4) doubles; 360 MB at N = 65536 near failure
+        for the left side, which has no empty row, and 45 MB for the right).
         """
         A, n = self.A, self.n
-        p = self.null_dim_mumps + 4
+        # an empty column j of A (row, for the left side) makes e_j an exact null vector: those join the
+        # basis as they are, and the projector only has to find the rest, so the block is as wide as the
+        # null pivots beyond them (near failure at N = 65536: 219 of 244 null modes are the rotations of
+        # grains whose contacts all slide or are open, and the block shrinks from 248 to 29 columns)
+        known = self.empty[transpose]
+        # the left null vectors the empty columns leave, found next to them (linalg.local_null)
+        local = self._local_left_basis() if transpose else np.zeros((n, 0))
+        p = max(self.null_dim_mumps - len(known) - local.shape[1], 0) + 4
         # X is made in slices, once for A X and again for the subtraction, rather than kept through
         # the solve: the peak holds two n x p blocks here (A X and B), not four
         AX = np.empty((n, p), order="F")
@@ -172,6 +196,10 @@ class LuPinv(SubspaceMethod):
         del AX
         for j0, j1, Xc in random_chunks(n, p, seed, 64):
             B[:, j0:j1] -= Xc
+        # null(A) = span(e_known) + its part with no component there: B's rows there are dropped
+        B[known, :] = 0.0
+        for _ in range(2 if local.shape[1] else 0):  # and what lies along the local vectors
+            B -= fmatmul(local, local.T @ B)
         if not transpose:
             with self.timer("ginverse_check"):
                 # on the first few columns: near failure B has hundreds, and A B costs a sparse product
@@ -179,6 +207,15 @@ class LuPinv(SubspaceMethod):
                 c = min(4, p)
                 self._check_generalised_inverse(apply(A, B[:, :c]), AX_c_norm)
         N, s = self._basis(B, transpose)
+        if len(known) or local.shape[1]:
+            z = len(known)
+            out = np.zeros((n, z + local.shape[1] + N.shape[1]), order="F")
+            out[known, np.arange(z)] = 1.0
+            out[:, z:z + local.shape[1]] = local
+            out[:, z + local.shape[1]:] = N
+            s = np.concatenate([np.zeros(z), self._local_norms if transpose else np.zeros(0), s])
+            N = out
+            del out
         if refine or (refine is None and N.shape[1] < self.null_dim_mumps):
             # fewer directions under the cut than the factorisation has null pivots: the rounding of
             # the solve G (A X) (about eps |G| |A X|, large once a nonzero sigma is small) can lift a
@@ -194,27 +231,77 @@ class LuPinv(SubspaceMethod):
                     B -= fmatmul(N, N.T @ B)
             M = self._basis(B, transpose)[0]
             M = orthonormal(M - fmatmul(N, N.T @ M)) if M.shape[1] else M
-            N = np.hstack([N, M])
+            N = hcat([N, M])
             s = np.concatenate([s, np.linalg.norm(apply(A, M, transpose=transpose), axis=0)]) if M.shape[1] else s
             self.refined += 1
             return N, s, True
         return N, s, False
 
-    def _basis(self, B, transpose: bool):
-        """Step 3's basis from span(B): Q, the directions of B's range (above
-        :data:`~granfail.linalg.blocks.GRAM_RTOL`) under the cut, joined by those of the rest R of B
-        under the cut; (basis, |A q| of its columns)."""
-        A, cut = self.A, self.knobs.null_rtol * self.smax
-        with self.timer("null_orthonormalise"):
-            Q, R = range_basis(B)
-        s = np.linalg.norm(apply(A, Q, transpose=transpose), axis=0)
-        if not np.sqrt(np.sum(s ** 2)) < cut:
-            with self.timer("null_rayleigh_ritz"):
-                s, Q, _ = rayleigh_ritz(A, Q, transpose=transpose)
+    def _local_left_basis(self) -> np.ndarray:
+        """Orthonormal left null vectors next to the empty columns of a nonsymmetric A, off the unit
+        vectors of its empty rows, each checked with A (those with ``|A^T q|`` not under the cut
+        dropped by a Rayleigh-Ritz step); their norms in ``_local_norms``. Made once per A."""
+        if self._local_left is not None:
+            return self._local_left
+        cut = self.knobs.null_rtol * self.smax
+        with self.timer("null_local"):
+            if self.symmetric or not len(self.empty[False]):
+                Q, s = np.zeros((self.n, 0), order="F"), np.zeros(0)
+            else:
+                Q, s = local_left_null(replicated_csr(self.A), self.empty[False], cut)
+                if len(self.empty[True]) and Q.shape[1]:
+                    Q[self.empty[True], :] = 0.0
+                    Q = orthonormal(Q)
+                    s = np.linalg.norm(apply(self.A, Q, transpose=True), axis=0)
+            if not np.sqrt(np.sum(s ** 2)) < cut:
+                s, Q, _ = rayleigh_ritz(self.A, Q, transpose=True)
                 Q, s = Q[:, s < cut], s[s < cut]
-        R -= Q @ (Q.T @ R)
-        sR, QR, _ = rayleigh_ritz(A, R, transpose=transpose)
-        return np.hstack([Q, QR[:, sR < cut]]), np.concatenate([s, sR[sR < cut]])
+        self._local_left, self._local_norms = Q, s
+        return Q
+
+    def _basis(self, B, transpose: bool):
+        """Step 3's basis from span(B), level by level: Q, the directions of B's range above
+        :data:`~granfail.linalg.blocks.GRAM_RTOL` of its largest, under the cut; then the same for
+        the rest R of B, at R's own scale, while R has more than :data:`RAYLEIGH_RITZ_WIDTH`
+        columns (at most :data:`MAX_LEVELS` levels); the last rest by a Rayleigh-Ritz step with A.
+        Returns (orthonormal basis, |A q| of its columns).
+
+        Why levels: near failure the null directions of B differ in size by up to six decades
+        (at N = 65536, 244 null modes: the left block's Gram eigenvalues span 1e-7 to 1e-12 of the
+        largest), so one Gram pass leaves a hundred null directions in R, and a Rayleigh-Ritz step
+        on them (a thin SVD of a 188653 x 112 block) cost more than the block solve. Each level is
+        two BLAS-3 passes over a block that shrinks, and each of its directions is checked with A as
+        Q is; only a level whose |A Q|_F is not under the cut, and the last few columns (the 4
+        surplus ones of the random block among them), take the Rayleigh-Ritz step."""
+        A, cut = self.A, self.knobs.null_rtol * self.smax
+        parts, norms = [], []
+        rest = B
+        for _ in range(MAX_LEVELS):
+            with self.timer("null_orthonormalise"):
+                Q, R = range_basis(rest)
+                if parts and Q.shape[1]:
+                    # Q lies in span(rest), which is orthogonal to the earlier levels up to the rounding
+                    # of their projections: one more pass against them, then normal again
+                    P = hcat(parts)
+                    Q = orthonormal(Q - fmatmul(P, P.T @ Q))
+            s = np.linalg.norm(apply(A, Q, transpose=transpose), axis=0)
+            if not np.sqrt(np.sum(s ** 2)) < cut:
+                with self.timer("null_rayleigh_ritz"):
+                    s, Q, _ = rayleigh_ritz(A, Q, transpose=transpose)
+                    Q, s = Q[:, s < cut], s[s < cut]
+            parts.append(Q)
+            norms.append(s)
+            rest = R
+            if R.shape[1] <= RAYLEIGH_RITZ_WIDTH or not np.any(R):
+                break
+        P = hcat(parts)
+        for _ in range(2):  # two classical Gram-Schmidt passes, as in range_basis
+            rest = rest - fmatmul(P, P.T @ rest)
+        with self.timer("null_rayleigh_ritz"):
+            sR, QR, _ = rayleigh_ritz(A, rest, transpose=transpose)
+        parts.append(QR[:, sR < cut])
+        norms.append(sR[sR < cut])
+        return hcat(parts), np.concatenate(norms)
 
     def _null_spaces(self, strict: bool = False):
         """Step 3: orthonormal right and left null bases (one basis when A is symmetric).
@@ -247,6 +334,8 @@ class LuPinv(SubspaceMethod):
                     "of one side is lost in rounding or missed by the pivots", "missed_null")
             if NR.shape[1] != NL.shape[1]:
                 self.trimmed = abs(NR.shape[1] - NL.shape[1])
+                # a stable sort keeps the unit columns (|A e_j| = 0) first and in order, as step 4's
+                # projections expect (ProjectedOperator's units_in / units_out)
                 keep_r, keep_l = np.argsort(sR, kind="stable")[:d], np.argsort(sL, kind="stable")[:d]
                 NR, sR, NL = NR[:, keep_r], sR[keep_r], NL[:, keep_l]
         return NR, NL, sR
@@ -289,6 +378,7 @@ class LuPinv(SubspaceMethod):
         with self.timer("lanczos"):
             # one classical Gram-Schmidt pass per projection (bases orthonormal to rounding)
             ctx = ProjectedOperator(self.ksp.solve, NL, NR, self.r0, self.r1, self.comm,
+                                    units_in=self.empty[True], units_out=self.empty[False],
                                     solve_t=self.ksp.solveTranspose, passes=1)
             S = PETSc.Mat().createPython(A.getSizes(), ctx, comm=A.getComm())
             S.setUp()
