@@ -133,26 +133,39 @@ def gather(folders) -> dict:
     # folders inside the repository by their path from its root: the file is the same in any checkout
     root = os.path.dirname(HERE)
     names = [os.path.relpath(f, root) if os.path.abspath(f).startswith(root + os.sep) else f for f in folders]
+    rows = unclassified_rows(summaries)
     return {"folders": names, "groups": groups, "fits": fits, "sizing": sizing(groups, fits),
-            "unclassified": unclassified_rows(summaries)}
+            "unclassified": rows, "unclassified_because": because_counts(rows, [g["n"] for g in groups])}
 
 
-#: from this N on the scaling tables list every unclassified packing with what its summary measured
-UNCLASSIFIED_FROM_N = 1024
-#: (summary key, column head) of that list
-UNCLASSIFIED_COLUMNS = (("trigger_kind", "kind"), ("null_modes_at", "null modes at"),
-                        ("divergent_modes_at", "divergent modes at"), ("flutter_pairs_at", "flutter pairs at"),
-                        ("cos_v_vth_during", "cos(v, v_th) +0.2"), ("v_along_vth_during", "v along v_th +0.2"),
-                        ("geometric_cancellation_at", "geometric share at"),
+#: (summary key, column head) of the list of unclassified packings
+UNCLASSIFIED_COLUMNS = (("unclassified_because", "why"), ("trigger_kind", "kind"),
+                        ("null_modes_at", "null modes at"), ("divergent_modes_at", "divergent modes at"),
+                        ("flutter_pairs_at", "flutter pairs at"), ("cos_v_vth_during", "cos(v, v_th) +0.2"),
+                        ("v_along_vth_during", "v along v_th +0.2"), ("geometric_cancellation_at", "geometric share at"),
                         ("approach_d2w_ratio", "d2W ratio"), ("approach_compliance_ratio", "compliance ratio"))
+#: the row of a packing whose summary predates the unclassified_because key
+NOT_RECORDED = "not recorded"
 
 
 def unclassified_rows(summaries) -> list:
-    """The unclassified packings from UNCLASSIFIED_FROM_N on: N, seed and the columns of
-    UNCLASSIFIED_COLUMNS (why each stays: what the rules and the large-packing test measured)."""
+    """Every unclassified packing: N, seed and the columns of UNCLASSIFIED_COLUMNS (why it stays:
+    the code of granfail.trigger.classify.UNCLASSIFIED_BECAUSE, and what the rules and the
+    large-packing test measured)."""
     rows = [{"n": s["n"], "seed": s.get("seed"), **{k: s.get(k) for k, _ in UNCLASSIFIED_COLUMNS}}
-            for s in summaries if s.get("n", 0) >= UNCLASSIFIED_FROM_N and s.get("trigger_mechanism") == "unclassified"]
+            for s in summaries if s.get("trigger_mechanism") == "unclassified"]
+    for r in rows:
+        r["unclassified_because"] = r["unclassified_because"] or NOT_RECORDED
     return sorted(rows, key=lambda r: (r["n"], r["seed"] if r["seed"] is not None else -1))
+
+
+def because_counts(rows: list, ns: list) -> dict:
+    """{code: {N: count}} of the unclassified rows, the codes in UNCLASSIFIED_BECAUSE's order."""
+    from granfail.trigger.classify import UNCLASSIFIED_BECAUSE
+    codes = [c for c in (*UNCLASSIFIED_BECAUSE, NOT_RECORDED) if any(r["unclassified_because"] == c for r in rows)]
+    codes += sorted({r["unclassified_because"] for r in rows} - set(codes))
+    return {c: {n: sum(1 for r in rows if r["n"] == n and r["unclassified_because"] == c) for n in ns}
+            for c in codes}
 
 
 #: probes of the costliest trigger analysis: 40 later status changes examined
@@ -316,7 +329,10 @@ def markdown(data: dict) -> str:
             out.append(f"| {label} | " + " | ".join(
                 "-" if x[key]["median"] is None else f"{x[key]['median']:.3g} ({x[key]['n']})" for x in g) + " |")
     if data.get("unclassified"):
-        out += ["", f"## Unclassified packings from N = {UNCLASSIFIED_FROM_N} on", "",
+        out += ["", "## Why the unclassified packings stay so (packings per code)", "", head]
+        for code, by_n in data["unclassified_because"].items():
+            out.append(f"| {code} | " + " | ".join(str(by_n.get(x["n"], 0)) for x in g) + " |")
+        out += ["", "## Unclassified packings", "",
                 "| N | seed | " + " | ".join(h for _, h in UNCLASSIFIED_COLUMNS) + " |",
                 "|---|---|" + "---|" * len(UNCLASSIFIED_COLUMNS)]
         for r in data["unclassified"]:

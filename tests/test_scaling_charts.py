@@ -58,6 +58,23 @@ def test_tables_of_fake_ensembles(tmp_path):
     assert "| null_mode | 3/4 (" in md and "| ambushed | 0/4 (" in md and "3/3 (" in md
 
 
+def test_every_unclassified_packing_is_listed_with_its_code(tmp_path):
+    ss = [_summary(16, 1, "unclassified", 1.0, 2.0, 1.0), _summary(16, 2, "null_mode", 1.0, 2.0, 1.0),
+          _summary(16, 3, "unclassified", 1.0, 2.0, 1.0), _summary(4096, 9, "unclassified", 1.0, 2.0, 1.0)]
+    ss[0]["unclassified_because"] = "no_later_change"
+    ss[1]["unclassified_because"] = None           # a classified packing carries none
+    ss[3]["unclassified_because"] = "later_rise_fast"
+    _write(tmp_path, ss)                            # ss[2] predates the key
+    data = SC.gather([str(tmp_path / "study" / "n16"), str(tmp_path / "study" / "n4096")])
+    assert [(r["n"], r["seed"], r["unclassified_because"]) for r in data["unclassified"]] == [
+        (16, 1, "no_later_change"), (16, 3, SC.NOT_RECORDED), (4096, 9, "later_rise_fast")]
+    counts = data["unclassified_because"]
+    assert list(counts) == ["later_rise_fast", "no_later_change", SC.NOT_RECORDED]  # UNCLASSIFIED_BECAUSE's order
+    assert counts["no_later_change"] == {16: 1, 4096: 0} and counts["later_rise_fast"] == {16: 0, 4096: 1}
+    md = SC.markdown(data)
+    assert "| no_later_change | 1 | 0 |" in md and "| 4096 | 9 | later_rise_fast | sliding |" in md
+
+
 def test_import_copies_the_summaries_and_not_the_run_files(tmp_path):
     _write(tmp_path, [_summary(32, 5, "instability", 1.0, 1.0, 1.0)])
     dest = tmp_path / "results"
