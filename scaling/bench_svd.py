@@ -46,6 +46,8 @@ import time
 import warnings
 from pathlib import Path
 
+from provenance import provenance
+
 HERE = Path(__file__).resolve().parent
 DEFAULT_N_LIST = (16, 256, 4096, 16384, 65536)
 KINDS = ("prepared", "near_failure", "many_null")
@@ -335,6 +337,7 @@ def main(argv=None) -> int:
         print(f"scaling/bench_svd.py: error: {e}", file=sys.stderr)
         return 2
     a = parse(ours)
+    a.argv = argv
     if a.blas and os.environ.get("OPENBLAS_CORETYPE") != a.blas:
         env = dict(os.environ, OPENBLAS_CORETYPE=a.blas)
         os.execve(sys.executable, [sys.executable, os.path.abspath(__file__), *argv], env)
@@ -469,7 +472,7 @@ def sweep(a, runtime):
             cases.append(case)
             print_case(case, log)
             stiff.destroy()
-    doc = {"benchmark": "svd", "ranks": ranks, "nsv": a.nsv, "seed": a.seed, "null_rtol": NULL_RTOL,
+    doc = {"benchmark": "svd", **provenance("bench_svd.py", a.argv), "ranks": ranks, "nsv": a.nsv, "seed": a.seed, "null_rtol": NULL_RTOL,
            "fail_rtol": a.fail_rtol, "repeat": a.repeat, "repeat_large": a.repeat_large,
            "petsc": ".".join(map(str, PETSc.Sys.getVersion())), "host_cpus": os.cpu_count(),
            "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"), "blas_coretype": os.environ.get("OPENBLAS_CORETYPE"),

@@ -338,6 +338,7 @@ class LuPinv(SubspaceMethod):
                 # projections expect (ProjectedOperator's units_in / units_out)
                 keep_r, keep_l = np.argsort(sR, kind="stable")[:d], np.argsort(sL, kind="stable")[:d]
                 NR, sR, NL = NR[:, keep_r], sR[keep_r], NL[:, keep_l]
+        self._local_left = None  # copied into NL; not held through step 4 (338 MB at N = 65536)
         return NR, NL, sR
 
     def _largest_of_pinv_block(self, NR, want, need):
