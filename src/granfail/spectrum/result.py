@@ -138,8 +138,12 @@ _EPS_SINVERT_CHOLESKY = {
 _SVD_NAIVE = {"svd_tol": 1e-10, "svd_max_it": 1000}
 METHODS: dict[str, Mapping[str, Any]] = {
     "cross_sinvert": _EPS_SINVERT_CHOLESKY,
-    # options of the inner Lanczos on the pseudo-inverse live under <prefix>pinv_
-    "lu_pinv": {"pinv_svd_type": "trlanczos", "pinv_svd_tol": 1e-12, "pinv_svd_max_it": 500},
+    # options of the inner Lanczos on the pseudo-inverse live under <prefix>pinv_. Its tolerance: a
+    # Ritz pair of A^+ with |A^+ v - theta u| <= tol theta gives |A u - sigma v| <= tol sigma_max for
+    # A (apply A and divide by theta = 1/sigma), so 1e-10 keeps the subspace two decades inside
+    # RESIDUAL_RTOL before the driver's Rayleigh-Ritz step with A (near failure at N = 16384: 20
+    # solves instead of 28 for 1e-12, the same residuals, 1.6e-14 sigma_max, values 4e-14 apart)
+    "lu_pinv": {"pinv_svd_type": "trlanczos", "pinv_svd_tol": 1e-10, "pinv_svd_max_it": 500},
     # MUMPS "Cholesky" of the indefinite H - tau I is LDL^T with 2x2 pivots (SYM=2); the delayed
     # pivots need more workspace than MUMPS's estimate (INFOG(1) = -9 otherwise)
     "cyclic_sinvert": {**_EPS_SINVERT_CHOLESKY, "st_mat_mumps_icntl_14": 200},
