@@ -89,6 +89,22 @@ def test_empty_lines_are_found():
     assert empty_lines(to_mat(b), transpose=True).tolist() == [0]
 
 
+def test_local_left_null_vectors_of_a_small_matrix():
+    # column 1 empty; row 1 = 2 row 0 + row 2 on the columns they touch: u = (2, -1, 1) / sqrt(6)
+    a = sp.csr_matrix(np.array([[1.0, 0.0, 2.0, 0.0], [3.0, 0.0, 3.0, 0.0], [1.0, 0.0, -1.0, 0.0],
+                                [0.0, 0.0, 0.0, 5.0]]))
+    a = sp.csr_matrix(a + sp.csr_matrix((np.zeros(1), ([1], [1])), shape=(4, 4)))   # an explicit zero
+    Q, norms = local_left_null(a, [1], 1e-12)
+    assert Q.shape == (4, 1) and Q.flags["F_CONTIGUOUS"]
+    u = np.array([2.0, -1.0, 1.0, 0.0]) / np.sqrt(6.0)
+    assert abs(abs(Q[:, 0] @ u) - 1.0) <= 4 * EPS and norms[0] <= 10 * EPS * 5.0
+    # an empty column whose row is empty as well gives no local vector (e_j is an empty row's)
+    c = sp.csr_matrix(np.diag([1.0, 0.0, 2.0]))
+    c.eliminate_zeros()
+    Q, norms = local_left_null(c, [1], 1e-12)
+    assert Q.shape == (3, 0) and norms.shape == (0,)
+
+
 def test_null_bases_with_empty_columns(case, monkeypatch):
     a, dense, lines, kind, ZR, ZL, sv = case
     d = ZR.shape[1]

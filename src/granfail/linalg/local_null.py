@@ -51,6 +51,8 @@ def local_left_null(a_csr: sp.csr_matrix, empty_columns, cut: float, gram_rtol: 
     k = 0
     seen = set()
     for j in np.asarray(empty_columns, dtype=np.int64):
+        if a_csr.indptr[j] == a_csr.indptr[j + 1]:
+            continue  # row j is empty too: e_j is a left null vector of its own (the caller's empty rows)
         rows, cols = _block(a_csr, a_csc, int(j))
         key = rows.tobytes()
         if key in seen:  # a neighbour's empty column gave the same block: the same vectors
