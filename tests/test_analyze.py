@@ -156,7 +156,8 @@ def test_slepc_agrees_with_lapack(run64, capsys):
         assert s["null_dim"] == d["null_dim"] and s["null_classes"] == d["null_classes"]
         nd = d["null_dim"]
         np.testing.assert_allclose(s["sigma"][nd:10], d["sigma"][nd:10], rtol=1e-8)
-    assert "bordered LU" in sparse["v_th"]["method"]
+    # v_th from the spectrum's own factorisation, within the bordered solve's residual bound
+    assert "lu_pinv factorisation" in sparse["v_th"]["method"] and sparse["v_th"]["residual"] <= 1e-8
     for key in ("vkv_over_vv", "vthkvth_over_vthvth", "delta", "k_macro"):
         assert sparse["measures"][key] == pytest.approx(dense["measures"][key], rel=1e-8)
 

@@ -195,13 +195,16 @@ def analyze_snapshot(state, params, eps_rate: float, comm=None, dense: bool = Fa
               "assembly_time": stf.assembly_time}
     report["hyperstaticity"] = hyperstaticity(net, dofs, law)
     spectra = {}
+    fdot = load_rate_vector(dofs, eps_rate)
     for name in ("k", "k_tot"):
         if dense:
             mat = stf.k_csr if name == "k" else stf.k_tot_csr()
             res = spectrum.dense_singular_triplets(mat.toarray(), nsv)
         else:
             mat = stf.k if name == "k" else stf.k_tot
-            res = spectrum.smallest_singular_triplets(mat, nsv=nsv, comm=comm, options_prefix=SVD_PREFIXES[name])
+            # v_th = k^+ fdot (Eq. 19) from k's own factorisation where its method has one
+            res = spectrum.smallest_singular_triplets(mat, nsv=nsv, comm=comm, options_prefix=SVD_PREFIXES[name],
+                                                      rhs=fdot if name == "k" else None)
         modes = classify_null_modes(res.right[:, :res.null_dim], net, dofs)
         spectra[name] = (res, modes)
         report[name] = MatrixSpectrum(
@@ -211,7 +214,6 @@ def analyze_snapshot(state, params, eps_rate: float, comm=None, dense: bool = Fa
             relative_residual=res.max_residual / res.sigma_max if res.sigma_max > 0 else 0.0,
             wall_time=res.wall_time, null_modes=modes.to_dict(vectors=True) if vectors else None)
     res_k, modes_k = spectra["k"]
-    fdot = load_rate_vector(dofs, eps_rate)
     Z = res_k.right[:, :res_k.null_dim]
     if dense:
         t1 = time.perf_counter()
@@ -220,6 +222,16 @@ def analyze_snapshot(state, params, eps_rate: float, comm=None, dense: bool = Fa
         r = np.linalg.norm(kd @ vth - fdot) / np.linalg.norm(fdot)
         report["v_th"] = PinvSolve(method="numpy.linalg.pinv (LAPACK)", iterations=0, residual=float(r),
                                    converged=True, wall_time=time.perf_counter() - t1)
+    elif res_k.pinv is not None:
+        # P_R G P_L fdot with one refinement step, kept by lu_pinv only under the bordered solve's
+        # residual bound (LuPinv.pinv_solve); the residual reported is against the part of fdot in range(k)
+        vth = res_k.pinv
+        Y = res_k.left[:, :res_k.null_dim]
+        fnorm = float(np.linalg.norm(fdot))
+        r = np.linalg.norm(stf.k_csr @ vth - (fdot - Y @ (Y.T @ fdot))) / fnorm if fnorm > 0 else 0.0
+        report["v_th"] = PinvSolve(method="P_R G P_L from the lu_pinv factorisation of k, one refinement step",
+                                   iterations=2, residual=float(r), converged=True,
+                                   wall_time=float(res_k.timings.get("pinv_solve", 0.0)))
     else:
         Y = res_k.left[:, :res_k.null_dim] if res_k.left is not None else None
         pv = pinv_velocities(stf, fdot, null_vectors=Z, left_null_vectors=Y, comm=comm)
