@@ -25,8 +25,8 @@ most half of one with it are printed beside them.
     OPENBLAS_NUM_THREADS=1 .venv/bin/python scaling/bench_probe_cost.py [--n-list 1024,4096,16384]
         [--repeat 3] [--json PATH|-]
 
-Writes scaling/results/probe_cost.json (with the command, commit, host, BLAS and date, and the
-load average before and after).
+Writes scaling/results/probe_cost.json, or the ``--json`` path instead (with the command,
+commit, host, BLAS and date, and the load average before and after).
 """
 from __future__ import annotations
 
@@ -118,7 +118,8 @@ def main(argv=None) -> int:
     ap.add_argument("--n-list", type=int_list, default=[1024, 4096, 16384], metavar="N,N,...",
                     help="packing sizes (default 1024,4096,16384)")
     ap.add_argument("--repeat", type=int, default=3, help="rounds per N (medians are reported)")
-    ap.add_argument("--json", metavar="PATH|-", help="also write the result to PATH ('-': stdout)")
+    ap.add_argument("--json", metavar="PATH|-", help=f"write the result to PATH ('-': stdout) instead of "
+                                                    f"{os.path.relpath(RESULT)}")
     args = ap.parse_args(argv)
     if args.repeat < 1:
         ap.error(f"--repeat {args.repeat}: expected at least 1")
@@ -126,9 +127,11 @@ def main(argv=None) -> int:
     doc = {"benchmark": "probe_cost", **provenance("bench_probe_cost.py", sys.argv[1:] if argv is None else argv),
            "load_before": list(os.getloadavg()), "host_cpus": os.cpu_count(),
            "rows": [measure(n, args.repeat) for n in args.n_list], "load_after": list(os.getloadavg())}
-    write_json_atomic(str(RESULT), doc)
+    # a result elsewhere (a check under load, say) never replaces the committed one
     if args.json:
         emit_json(args.json, doc)
+    else:
+        write_json_atomic(str(RESULT), doc)
     return 0
 
 
