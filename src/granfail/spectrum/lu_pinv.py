@@ -174,8 +174,9 @@ class LuPinv(SubspaceMethod):
         orthonormalised by its own SVD and its null directions are those of a
         Rayleigh-Ritz step with A below the cut (joining them to Q changes no
         value by more than ``|A Q|_2``, Weyl). Blocks are freed as soon as they
-        are used (each is n x (d - z + 4) doubles; 360 MB at N = 65536 near failure
-        for the left side, which has no empty row, and 45 MB for the right).
+        are used (each is n x (d - z + 4) doubles, z the unit and local null vectors taken
+        out first: at N = 65536 near failure 29 columns on the right and 24 on the left, 44 and
+        36 MB, where the whole nullity would be 248 columns, 374 MB).
         """
         A, n = self.A, self.n
         # an empty column j of A (row, for the left side) makes e_j an exact null vector: those join the
