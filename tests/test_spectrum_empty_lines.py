@@ -87,6 +87,8 @@ def test_empty_lines_are_found():
     b = sp.csr_matrix((np.array([0.0, 1.0, 2.0]), (np.array([0, 1, 2]), np.array([0, 1, 1]))), shape=(3, 3))
     assert empty_lines(to_mat(b)).tolist() == [0, 2]
     assert empty_lines(to_mat(b), transpose=True).tolist() == [0]
+    full = to_mat(sp.csr_matrix(np.eye(3)))          # no empty line at all: empty answers
+    assert empty_lines(full).tolist() == [] and empty_lines(full, transpose=True).tolist() == []
 
 
 def test_local_left_null_vectors_of_a_small_matrix():

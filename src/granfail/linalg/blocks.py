@@ -451,18 +451,18 @@ def empty_lines(A, transpose: bool = False) -> np.ndarray:
     """Global indices of the columns of A holding no nonzero entry (``transpose``: of its rows),
     the same on every rank. Each such column j makes the unit vector e_j an exact null vector of
     A (of A^T for a row); near failure most null modes of k are of this kind (a grain whose
-    contacts all slide or are open spins freely: its rotation column is empty). Read from the
-    local CSR arrays, one pass, no product."""
-    n = A.getSize()[1 if not transpose else 0]
+    contacts all slide or are open spins freely: its rotation column is empty). Rows: PETSc's
+    MatFindZeroRows; columns (PETSc has no twin for them): one pass over the local CSR arrays."""
     comm = A.getComm().tompi4py()
-    ai, aj, av = A.getValuesCSR()
-    r0, _ = A.getOwnershipRange()
     if transpose:
-        rows = np.repeat(np.arange(len(ai) - 1), np.diff(ai))
-        local = np.bincount(rows, weights=np.abs(av), minlength=len(ai) - 1)
-        empty = r0 + np.flatnonzero(local == 0)
+        zero = A.findZeroRows()   # a NULL IS (false) when no local row is zero
+        # a copy: getIndices is a view of the IS's own memory, which destroy frees
+        empty = np.array(zero.getIndices() if zero else [], dtype=np.int64, copy=True)
+        if zero:
+            zero.destroy()
         return np.concatenate(comm.allgather(empty)) if comm.Get_size() > 1 else empty
-    weight = np.bincount(aj, weights=np.abs(av), minlength=n)
+    _, aj, av = A.getValuesCSR()
+    weight = np.bincount(aj, weights=np.abs(av), minlength=A.getSize()[1])
     if comm.Get_size() > 1:
         weight = comm.allreduce(weight)   # numpy arrays: summed entry by entry
     return np.flatnonzero(weight == 0)

@@ -20,6 +20,15 @@ RAYLEIGH_RITZ_WIDTH = 16
 MAX_LEVELS = 8
 
 
+def _off(X, parts):
+    """X with its components along the (mutually orthonormal) blocks ``parts`` taken out, block by
+    block: the same classical Gram-Schmidt pass as against their concatenation, without copying them
+    into one."""
+    for P in parts:
+        X = X - fmatmul(P, P.T @ X)
+    return X
+
+
 def _PETSc():
     from ..linalg.runtime import PETSc
     return PETSc
@@ -283,8 +292,7 @@ class LuPinv(SubspaceMethod):
                 if parts and Q.shape[1]:
                     # Q lies in span(rest), which is orthogonal to the earlier levels up to the rounding
                     # of their projections: one more pass against them, then normal again
-                    P = hcat(parts)
-                    Q = orthonormal(Q - fmatmul(P, P.T @ Q))
+                    Q = orthonormal(_off(Q, parts))
             s = np.linalg.norm(apply(A, Q, transpose=transpose), axis=0)
             if not np.sqrt(np.sum(s ** 2)) < cut:
                 with self.timer("null_rayleigh_ritz"):
@@ -295,9 +303,8 @@ class LuPinv(SubspaceMethod):
             rest = R
             if R.shape[1] <= RAYLEIGH_RITZ_WIDTH or not np.any(R):
                 break
-        P = hcat(parts)
         for _ in range(2):  # two classical Gram-Schmidt passes, as in range_basis
-            rest = rest - fmatmul(P, P.T @ rest)
+            rest = _off(rest, parts)
         with self.timer("null_rayleigh_ritz"):
             sR, QR, _ = rayleigh_ritz(A, rest, transpose=transpose)
         parts.append(QR[:, sR < cut])
